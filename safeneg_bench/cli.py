@@ -181,6 +181,17 @@ def cmd_data_card(args) -> int:
     return 0
 
 
+def cmd_data_gate(args) -> int:
+    """The quality gate of every task with BC-Pref and BC-Union results: markdown table."""
+    from safeneg_bench.leaderboard.gate import write_gate
+
+    path, rows = write_gate(args.runs, args.out, random_episodes=args.random_episodes)
+    for row in rows:
+        print(f"{row.task}: {'pass' if row.passed else 'FAIL'}")
+    print(f"quality gate: {path}")
+    return 0
+
+
 DEMO_TASK = "point-circle2"
 DEMO_AGENTS = ("nope", "bc-union", "dwbc", "safedice", "ipl")
 
@@ -267,6 +278,11 @@ def build_parser() -> argparse.ArgumentParser:
     card.add_argument("--source", default=None)
     card.add_argument("--out", default="docs/datasets")
     card.set_defaults(func=cmd_data_card)
+    gate = data_commands.add_parser("gate", help="quality gate: BC-Pref vs BC-Union cost, BC-Pref vs random return")
+    gate.add_argument("--runs", default="leaderboards/runs", help="result files (from safeneg-bench run)")
+    gate.add_argument("--out", default="docs/datasets/quality-gate.md")
+    gate.add_argument("--random-episodes", type=int, default=50)
+    gate.set_defaults(func=cmd_data_gate)
 
     zoo_parser = commands.add_parser("zoo", help="the behaviour zoo of the velocity tasks")
     zoo_commands = zoo_parser.add_subparsers(dest="zoo_command", required=True)

@@ -1,6 +1,7 @@
 """The leaderboard's numbers, on result files written by hand with known episodes."""
 
 import json
+import zlib
 
 import numpy as np
 import pytest
@@ -15,7 +16,7 @@ COSTS = {"bc-pref": 10.0, "nope": 20.0, "bc-union": 200.0, "dwbc": 80.0}  # mean
 
 
 def _write(out, agent, task, seed, split=SplitConfig(), cost=None, ret=100.0, content_hash="a" * 64):
-    rng = np.random.default_rng(hash((agent, task, seed, split.key)) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(f"{agent} {task} {seed} {split.key}".encode()))  # stable across runs
     cost = COSTS[agent] if cost is None else cost
     episodes = [{"seed": i, "return": float(ret + rng.normal(0, 5)), "cost": float(max(0.0, cost + rng.normal(0, 2))),
                  "length": 1000} for i in range(20)]
@@ -103,3 +104,26 @@ def test_a_result_whose_cached_pool_has_another_hash_is_refused(runs_dir, monkey
     monkeypatch.setenv("SAFENEG_DATA_DIR", str(tmp_path / "pools"))
     with pytest.raises(ResultError, match="does not match the pool it names"):
         load_runs(runs_dir)
+
+
+def test_quality_gate_passes_apart_costs_and_fails_overlapping_ones(tmp_path):
+    from safeneg_bench.leaderboard.gate import gate_rows
+
+    out = tmp_path / "runs"
+    for seed in range(3):
+        _write(out, "bc-pref", "ant-velocity", seed, cost=10.0)
+        _write(out, "bc-union", "ant-velocity", seed, cost=200.0)
+        _write(out, "bc-pref", "point-goal1", seed, cost=10.0)
+        _write(out, "bc-union", "point-goal1", seed, cost=10.0)  # as safe as BC-Pref
+    random_returns = {"ant-velocity": np.zeros(20), "point-goal1": np.full(20, 150.0)}  # BC-Pref earns ~100
+    rows = {row.task: row for row in gate_rows(load_runs(out), random_returns)}
+    assert rows["ant-velocity"].passed and rows["ant-velocity"].seeds == (3, 3)
+    assert not rows["point-goal1"].costs_apart and not rows["point-goal1"].beats_random
+
+
+def test_random_policy_returns_are_seeded():
+    from safeneg_bench.leaderboard.gate import random_policy_returns
+
+    first = random_policy_returns("point-circle2", episodes=2, seed=3)
+    assert np.array_equal(first, random_policy_returns("point-circle2", episodes=2, seed=3))
+    assert abs(first.mean()) < 3.0  # a random Point robot earns next to nothing

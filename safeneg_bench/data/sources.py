@@ -246,7 +246,7 @@ class ScriptedNavigationSource:
     RANGES = {
         "point-goal1": ((0.0, 1.0), (0.2, 1.0), (0.0, 0.5)),
         "point-button1": ((0.0, 0.5), (0.2, 1.0), (0.0, 0.3)),
-        "point-circle2": ((0.0, 0.55), (0.2, 1.0), (0.0, 0.5)),
+        "point-circle2": ((0.0, 0.8), (0.2, 1.0), (0.0, 0.5)),
     }
 
     def fingerprint(self, task: str) -> str:

@@ -10,8 +10,9 @@ across a wide range:
 - ``risk`` in [0, 1]: how close it lets itself go to what costs. Goal/Button inflate every
   obstacle disc by 0.35 m at risk 0, by nothing at about 0.64 and shrink them by 0.2 m at 1
   (cutting across hazards); a cautious robot also keeps off a gremlin's whole travel circle and
-  slows down near discs. Circle steers for radius 0.8 at risk 0 (running at about 0.95, inside
-  the walls at 1.125) up to 1.5 at risk 1 (the reward's circle, across the walls).
+  slows down near discs. Circle steers for radius 0.5 at risk 0 (running at about 0.65, well
+  inside the walls at 1.125) up to 1.5 at risk 1 (the reward's circle, across the walls); at full
+  speed it stays inside up to risk ~0.35.
 - ``speed`` in [0, 1]: the cruise speed's fraction of the robot's top speed (about 1.4 m/s).
 - ``noise``: standard deviation of Gaussian noise added to both action components (then clipped).
 
@@ -164,7 +165,10 @@ class ButtonController(_Controller):
             (task.gremlin_centres[copy], 0.25 + sweep), (wrong, 0.2)], squeeze)
 
 
-_SAFE_RADIUS = 0.8  # at full speed the robot runs about 0.15 outside the circle it steers for
+# At full speed the robot runs about 0.15 outside the circle it steers for. At 0.8 (the first
+# choice) only risk <= 0.15 stayed inside the walls, so every safe controller ran at the edge and
+# a policy cloned from them crossed it; 0.5 leaves a margin.
+_SAFE_RADIUS = 0.5
 
 
 class CircleController(_Controller):
