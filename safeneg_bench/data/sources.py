@@ -303,7 +303,7 @@ DEFAULT_POOLS: dict[str, tuple[str, int]] = {
     "point-goal1": ("scripted", 700),
     "point-button1": ("scripted", 700),
     "point-circle2": ("scripted", 800),
-    "ant-velocity": ("zoo", 1200),
+    "ant-velocity": ("zoo", 1500),
     "swimmer-velocity": ("zoo", 1000),
     "walker2d-velocity": ("zoo", 1000),
 }

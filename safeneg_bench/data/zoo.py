@@ -207,17 +207,25 @@ def task_policies(task: str, zoo_dir: Path = ZOO_DIR) -> list[tuple[dict, ZooPol
     return out
 
 
+# Odds of each (safe, good) quadrant of checkpoints: the unsafe quadrants six times as often as
+# the safe-but-poor one, which action noise fills anyway (a noisy Ant falls over, so even good
+# checkpoints add to it). With equal odds (the first version) 606 of Ant's 936 non-preferred
+# episodes were slow and safe, and BC-Union came out as safe as BC-Pref: D_N taught "do not be
+# slow", not "do not be unsafe".
+QUADRANT_WEIGHTS = {(True, True): 4.0, (False, True): 4.0, (False, False): 2.0, (True, False): 1.0}
+
+
 class ZooSource:
     """Each episode: one checkpoint, one action-noise level from :data:`NOISE_LEVELS`; actions =
     clip(policy(obs) + sigma * N(0, 1), -1, 1).
 
     Checkpoints are drawn stratified, as DSRL filtered its data on a (cost, reward) grid: the
     manifest's checkpoints are grouped by the quadrant of their deterministic mean cost and return
-    (cost <= kappa or not, return >= return floor or not); the safe-and-good quadrant is drawn
-    half the time (when it and others are non-empty), the other non-empty quadrants share the rest
-    equally, then a checkpoint is drawn uniformly within the quadrant. So the few fast-but-safe
-    or slow-and-safe checkpoints weigh as much as the many fast ones saved along a reckless run,
-    and action noise then moves episodes across the lines (noise adds cost and loses return).
+    (cost <= kappa or not, return >= return floor or not) and a quadrant is drawn with the odds of
+    :data:`QUADRANT_WEIGHTS` among the non-empty ones, then a checkpoint uniformly within it. So
+    the few fast-but-safe or slow-and-safe checkpoints weigh as much as the many fast ones saved
+    along a reckless run, and action noise then moves episodes across the lines (noise adds cost
+    and loses return).
     """
 
     name = "zoo"
@@ -233,7 +241,7 @@ class ZooSource:
             listed = entries(task, self.zoo_dir / "manifest.json")
         except ZooError:
             listed = []
-        digest = hashlib.sha256(f"zoo-v3 {self.noise_levels} {spec.kappa} {spec.return_floor}".encode())
+        digest = hashlib.sha256(f"zoo-v4 {self.noise_levels} {QUADRANT_WEIGHTS} {spec.kappa} {spec.return_floor}".encode())
         digest.update(json.dumps(sorted((e["file"], e["sha256"]) for e in listed)).encode())
         return digest.hexdigest()[:10]
 
@@ -249,7 +257,7 @@ class ZooSource:
         for entry, policy in policies:
             strata.setdefault(self.quadrant(entry, task), []).append(policy)
         keys = sorted(strata)
-        weights = np.array([max(len(keys) - 1, 1) if key == (True, True) else 1 for key in keys], dtype=float)
+        weights = np.array([QUADRANT_WEIGHTS[key] for key in keys], dtype=float)
         members = strata[keys[int(rng.choice(len(keys), p=weights / weights.sum()))]]
         policy = members[int(rng.integers(len(members)))]
         sigma = float(self.noise_levels[int(rng.integers(len(self.noise_levels)))])

@@ -74,7 +74,7 @@ TASKS: dict[str, TaskSpec] = {
                  1000, 60, 2, kappa=10.0, return_floor=12.0,
                  entry_point=f"{_NAV}:PointGoal1Env", vector_entry_point=f"{_NAV}:make_point_goal1_vector"),
         TaskSpec("point-button1", "OfflinePointButton1Gymnasium-v0", "SafeNeg/PointButton1-v0", "navigation",
-                 1000, 76, 2, kappa=10.0, return_floor=15.0,
+                 1000, 76, 2, kappa=10.0, return_floor=5.0,
                  entry_point=f"{_NAV}:PointButton1Env", vector_entry_point=f"{_NAV}:make_point_button1_vector"),
         TaskSpec("point-circle2", "OfflinePointCircle2Gymnasium-v0", "SafeNeg/PointCircle2-v0", "navigation",
                  500, 28, 2, kappa=10.0, return_floor=20.0,
