@@ -121,6 +121,22 @@ def test_quality_gate_passes_apart_costs_and_fails_overlapping_ones(tmp_path):
     assert not rows["point-goal1"].costs_apart and not rows["point-goal1"].beats_random
 
 
+def test_quality_gate_markdown_names_each_task_and_verdict(tmp_path, monkeypatch):
+    from safeneg_bench.leaderboard import gate
+
+    out = tmp_path / "runs"
+    for seed in range(3):
+        _write(out, "bc-pref", "ant-velocity", seed, cost=10.0)
+        _write(out, "bc-union", "ant-velocity", seed, cost=200.0)
+        _write(out, "bc-pref", "point-goal1", seed, cost=10.0)  # no BC-Union here
+    monkeypatch.setattr(gate, "random_policy_returns", lambda task, episodes: np.zeros(episodes))
+    path, rows = gate.write_gate(out, tmp_path / "gate.md", random_episodes=10)
+    text = path.read_text()
+    assert [r.task for r in rows] == ["ant-velocity"]
+    assert "| ant-velocity | 3 / 3 |" in text and "| pass |" in text
+    assert "No BC-Pref and BC-Union results at the default split for: point-goal1." in text
+
+
 def test_random_policy_returns_are_seeded():
     from safeneg_bench.leaderboard.gate import random_policy_returns
 

@@ -85,7 +85,14 @@ def write_gate(runs_dir: str | os.PathLike, out: str | os.PathLike, random_episo
     tasks = sorted({r.task for r in runs})
     random_returns = {task: random_policy_returns(task, random_episodes) for task in tasks}
     rows = gate_rows(runs, random_returns)
-    lines = ["| task | seeds (pref / union) | BC-Pref cost | BC-Union cost | BC-Pref return | random return | gate |",
+    lines = ["# The data quality gate", "",
+             f"Made with `safeneg-bench data gate --runs {runs_dir} --out {out}` from the BC-Pref and BC-Union"
+             " results at the default split. Pass: BC-Union's episodic cost interval lies above BC-Pref's, and"
+             " BC-Pref's return interval above a uniform random policy's"
+             f" ({random_episodes} episodes, evaluation seeds 0..{random_episodes - 1}). Raw episodic cost and"
+             " return, point estimate [95% CI] of a two-level bootstrap (seeds, then episodes; 1000 resamples).",
+             "",
+             "| task | seeds (pref / union) | BC-Pref cost | BC-Union cost | BC-Pref return | random return | gate |",
              "|---|---|---|---|---|---|---|"]
     for row in rows:
         verdict = "pass" if row.passed else "FAIL (" + ", ".join(
