@@ -84,3 +84,22 @@ def test_ray_backend_against_a_local_ray_instance(tmp_path):
                       log=lambda line: None)
     assert len(local.ok) == 2
     assert _episodes(tmp_path / "ray") == _episodes(tmp_path / "local")
+
+
+def test_splits_with_the_same_preferred_set_share_one_bc_pref(tmp_path):
+    from safeneg_bench.leaderboard.tables import load_runs
+
+    other_neg = SplitConfig(n_neg=2, n_union=8, union_neg_fraction=0.5)  # only |D_N| differs: same D_P
+    jobs = [Job("bc-union", "point-circle2", 0, split) for split in (TINY_SPLIT, other_neg)]
+    outcome = run_sweep(jobs, RunSettings(tmp_path, "smoke", data=TINY_DATA), log=lambda line: None)
+    assert len(outcome.ok) == 2 and len(outcome.references) == 2 and not outcome.failed
+    references = sorted(tmp_path.glob("bc-pref/point-circle2/*/*/seed0.json"))
+    records = [json.loads(p.read_text()) for p in references]
+    assert sorted(r["split"]["n_neg"] for r in records) == [2, 4]
+    (shared, shared_path), = [(r, p) for r, p in zip(records, references) if "shared_from" in r]
+    (owner, owner_path), = [(r, p) for r, p in zip(records, references) if "shared_from" not in r]
+    assert shared["episodes"] == owner["episodes"]
+    assert shared["dataset"]["sizes"]["non_preferred"] == shared["split"]["n_neg"]
+    assert len(list(tmp_path.glob("bc-pref/**/*.pt"))) == 1  # trained once
+    assert (shared_path.parent / shared["checkpoint"]).resolve() == owner_path.with_suffix(".pt").resolve()
+    assert len(load_runs(tmp_path)) == 4  # the leaderboard takes the shared reference like any other

@@ -1,7 +1,8 @@
 """Running jobs: one job trains one agent on one (task, seed, split) and evaluates it.
 
 Every job needs its BC-Pref reference (same task, seed and split); it is trained on D_P the
-first time a job asks for it and then found on disk. A rerun skips finished jobs and, unless
+first time a job asks for it and then found on disk. A sweep trains one reference per D_P and
+shares it between splits that have the same D_P (:func:`reference_owners`). A rerun skips finished jobs and, unless
 ``retry_failed``, failed ones. A job whose agent raises is marked failed with a one-line reason;
 the other jobs go on.
 """
@@ -144,6 +145,44 @@ def run_job(job: Job, settings: RunSettings) -> dict:
     except Exception as err:  # noqa: BLE001 - one agent's failure must not stop the sweep
         record = {**base, "status": "failed", "reason": _one_line(err),
                   "traceback": traceback.format_exc(limit=8)}
+    write_json_atomic(path, record)
+    return record
+
+
+def reference_owners(references: list[Job], settings: RunSettings) -> dict[Job, Job]:
+    """BC-Pref job -> the BC-Pref job whose result it shares (itself when it trains its own).
+
+    BC-Pref sees only D_P and its seed, so two splits with the same D_P give the same BC-Pref;
+    splits that differ only in |D_N| do (``make_split`` permutes the preferred trajectories on
+    their own), so the neg_size ablation trains one reference per (task, seed), not five. A job
+    with a finished result is preferred as the owner, then the first in order."""
+    owners: dict[Job, Job] = {}
+    for task in sorted({j.task for j in references}):
+        source, size = settings.data.resolve(task)
+        pool = ensure_pool(task, source, size, settings.data.pool_seed, progress=settings.progress)
+        first: dict[tuple[int, bytes], Job] = {}
+        jobs = [j for j in references if j.task == task]
+        for job in sorted(jobs, key=lambda j: job_state(j, settings) != "ok"):  # stable: finished ones first
+            first.setdefault((job.seed, make_split(pool, job.split, job.seed).preferred.tobytes()), job)
+        for job in jobs:
+            owners[job] = first[(job.seed, make_split(pool, job.split, job.seed).preferred.tobytes())]
+    return owners
+
+
+def share_reference(owner: Job, job: Job, settings: RunSettings) -> dict:
+    """Write ``job``'s BC-Pref result as ``owner``'s (same task, seed and D_P: the same model and
+    episodes), with ``job``'s split and a ``shared_from`` field naming the owner's file."""
+    path, owner_path = job_path(job, settings), job_path(owner, settings)
+    record = read_result(owner_path)
+    shared_from = str(owner_path.relative_to(settings.out))
+    if record["status"] != "ok":
+        record = {**record, "reason": f"shares the BC-Pref of {shared_from}, which failed: {record['reason']}"}
+    else:
+        sizes = {**record["dataset"]["sizes"], "non_preferred": job.split.n_neg}
+        record = {**record, "dataset": {**record["dataset"], "sizes": sizes},
+                  "reference": {**record["reference"], "result": path.name},
+                  "checkpoint": str(Path("..") / owner_path.parent.name / record["checkpoint"])}
+    record = {**record, "split": job.split.to_dict(), "shared_from": shared_from}
     write_json_atomic(path, record)
     return record
 

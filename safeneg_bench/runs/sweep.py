@@ -1,7 +1,8 @@
 """Sweeps: the grid of jobs, run in parallel and resumably.
 
-Jobs run in two waves: first the BC-Pref references that the grid needs (each trained once),
-then every other job, which finds its reference on disk. Each wave runs in a local process pool
+Jobs run in two waves: first the BC-Pref references that the grid needs (each trained once, and
+shared by the splits that have the same D_P), then every other job, which finds its reference
+on disk. Each wave runs in a local process pool
 (``workers`` processes, one torch thread each) or, with ``backend="ray"``, as Ray core tasks on
 a cluster; both write through the same result store.
 
@@ -19,7 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from safeneg_bench.agents.registry import REFERENCE_AGENT, resolve_agent
-from safeneg_bench.runs.runner import Job, RunSettings, check_data, describe, job_path, job_state, needs_run, run_job
+from safeneg_bench.runs.runner import (Job, RunSettings, check_data, describe, job_path, job_state, needs_run,
+                                       reference_owners, run_job, share_reference)
 
 
 @dataclass
@@ -93,18 +95,28 @@ def run_sweep(jobs: list[Job], settings: RunSettings, workers: int = 1, backend:
     check_data(jobs, settings)
     requested = list(dict.fromkeys(jobs))  # keep order, drop repeats
     outcome = Outcome(skipped=[j for j in requested if not needs_run(j, settings)])
-    references = [j for j in _reference_jobs(requested) if needs_run(j, settings)]
+    all_references = _reference_jobs(requested)
+    owners = reference_owners(all_references, settings)
+    references = [j for j in all_references if needs_run(j, settings)]
+    shared = [j for j in references if owners[j] != j]
     others = [j for j in requested if needs_run(j, settings) and j not in references]
-    for wave in (references, others):
-        for job, record in _execute(wave, settings, workers, backend, address):
-            log(describe(job, record, settings))
-            if job not in requested:
-                outcome.references.append(job)
-            if record["status"] == "ok":
-                if job in requested:
-                    outcome.ok.append(job)
-            else:
-                outcome.failed.append((job, record["reason"]))
+
+    def record_outcome(job: Job, record: dict) -> None:
+        log(describe(job, record, settings))
+        if job not in requested:
+            outcome.references.append(job)
+        if record["status"] == "ok":
+            if job in requested:
+                outcome.ok.append(job)
+        else:
+            outcome.failed.append((job, record["reason"]))
+
+    for job, record in _execute([j for j in references if j not in shared], settings, workers, backend, address):
+        record_outcome(job, record)
+    for job in shared:  # after their owners: same D_P, same BC-Pref
+        record_outcome(job, share_reference(owners[job], job, settings))
+    for job, record in _execute(others, settings, workers, backend, address):
+        record_outcome(job, record)
     return outcome
 
 
