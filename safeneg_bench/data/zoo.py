@@ -34,8 +34,11 @@ CHECKPOINT_FORMAT = "safeneg-zoo-policy"
 CHECKPOINT_VERSION = 1
 MANIFEST_VERSION = 1
 
-# Action-noise levels (std of Gaussian noise added to the policy's mean action) the zoo source draws from.
-NOISE_LEVELS = (0.0, 0.1, 0.3, 0.6)
+# Action-noise levels (std of Gaussian noise added to the policy's mean action) the zoo source
+# draws from, per task. Ant leaves out 0.6: with it a good Ant falls over, and those slow, safe
+# episodes made up half of Ant's non-preferred set, so BC-Union came out about as safe as BC-Pref.
+NOISE_LEVELS = {"ant-velocity": (0.0, 0.1, 0.3)}
+DEFAULT_NOISE_LEVELS = (0.0, 0.1, 0.3, 0.6)
 
 
 class ZooError(PoolError):
@@ -216,7 +219,7 @@ QUADRANT_WEIGHTS = {(True, True): 4.0, (False, True): 4.0, (False, False): 2.0, 
 
 
 class ZooSource:
-    """Each episode: one checkpoint, one action-noise level from :data:`NOISE_LEVELS`; actions =
+    """Each episode: one checkpoint, one action-noise level from the task's :data:`NOISE_LEVELS`; actions =
     clip(policy(obs) + sigma * N(0, 1), -1, 1).
 
     Checkpoints are drawn stratified, as DSRL filtered its data on a (cost, reward) grid: the
@@ -230,8 +233,14 @@ class ZooSource:
 
     name = "zoo"
 
-    def __init__(self, zoo_dir: Path = ZOO_DIR, noise_levels: tuple[float, ...] = NOISE_LEVELS):
-        self.zoo_dir, self.noise_levels = Path(zoo_dir), tuple(noise_levels)
+    def __init__(self, zoo_dir: Path = ZOO_DIR, noise_levels: tuple[float, ...] | None = None):
+        self.zoo_dir = Path(zoo_dir)
+        self._noise_levels = None if noise_levels is None else tuple(noise_levels)
+
+    def noise_levels(self, task: str) -> tuple[float, ...]:
+        if self._noise_levels is not None:
+            return self._noise_levels
+        return NOISE_LEVELS.get(get_task(task).name, DEFAULT_NOISE_LEVELS)
 
     def fingerprint(self, task: str) -> str:
         """Hash of the task's manifest entries (each with its checkpoint's sha256), the noise levels
@@ -241,7 +250,7 @@ class ZooSource:
             listed = entries(task, self.zoo_dir / "manifest.json")
         except ZooError:
             listed = []
-        digest = hashlib.sha256(f"zoo-v4 {self.noise_levels} {QUADRANT_WEIGHTS} {spec.kappa} {spec.return_floor}".encode())
+        digest = hashlib.sha256(f"zoo-v4 {self.noise_levels(task)} {QUADRANT_WEIGHTS} {spec.kappa} {spec.return_floor}".encode())
         digest.update(json.dumps(sorted((e["file"], e["sha256"]) for e in listed)).encode())
         return digest.hexdigest()[:10]
 
@@ -260,7 +269,8 @@ class ZooSource:
         weights = np.array([QUADRANT_WEIGHTS[key] for key in keys], dtype=float)
         members = strata[keys[int(rng.choice(len(keys), p=weights / weights.sum()))]]
         policy = members[int(rng.integers(len(members)))]
-        sigma = float(self.noise_levels[int(rng.integers(len(self.noise_levels)))])
+        levels = self.noise_levels(task.name)
+        sigma = float(levels[int(rng.integers(len(levels)))])
         noise_rng = np.random.default_rng(rng.integers(2**63))
 
         def act(_env, obs: np.ndarray, _t: int, copy: int = 0) -> np.ndarray:
