@@ -26,7 +26,8 @@ def _write(out, agent, task, seed, split=SplitConfig(), cost=None, ret=100.0, co
                           "max_episode_cost": 1000.0, "kappa": 10.0},
               "episodes": episodes,
               "metrics": {"mean_return": float(np.mean([e["return"] for e in episodes])),
-                          "mean_cost": float(np.mean([e["cost"] for e in episodes]))}}
+                          "mean_cost": float(np.mean([e["cost"] for e in episodes]))},
+              "wall_time_s": {"fit": 50.0, "evaluate": 10.0}}
     path = result_path(out, agent, task, POOL, split.key, seed)
     write_json_atomic(path, record)
     return path
@@ -69,7 +70,8 @@ def test_leaderboard_markdown_and_figures(runs_dir, tmp_path):
     path = write_leaderboard(runs_dir, tmp_path / "board", reps=50)
     text = path.read_text()
     for needle in ("## ant-velocity", "## Aggregate over tasks", "Probability of improvement", "Headline",
-                   "## Ablation: neg_size", "aggregate.png", "tasks.png", "ablation_neg_size.png"):
+                   "## Ablation: neg_size", "aggregate.png", "tasks.png", "ablation_neg_size.png",
+                   "## Compute", "CPU-hours"):
         assert needle in text
     for figure in ("aggregate.png", "tasks.png", "ablation_neg_size.png", "performance_profiles.png"):
         assert (tmp_path / "board" / figure).stat().st_size > 1000
@@ -143,3 +145,11 @@ def test_random_policy_returns_are_seeded():
     first = random_policy_returns("point-circle2", episodes=2, seed=3)
     assert np.array_equal(first, random_policy_returns("point-circle2", episodes=2, seed=3))
     assert abs(first.mean()) < 3.0  # a random Point robot earns next to nothing
+
+
+def test_compute_table_counts_jobs_and_their_recorded_seconds(runs_dir):
+    from safeneg_bench.leaderboard.tables import compute_table
+
+    cells = compute_table(load_runs(runs_dir))
+    assert cells[("dwbc", "ant-velocity")] == (3, 180.0)  # 3 seeds x 60 s
+    assert cells[("nope", "ant-velocity")] == (15, 900.0)  # and the 4 ablation splits

@@ -14,6 +14,7 @@ from safeneg_bench.leaderboard.tables import (
     REFERENCE_AGENT,
     ablation_curves,
     aggregate,
+    compute_table,
     headline,
     load_runs,
     main_split,
@@ -114,5 +115,23 @@ def write_leaderboard(runs_dir: str | os.PathLike, out: str | os.PathLike, reps:
         lines += [tabulate(rows, ["task", "agent", name, "norm. return", "norm. cost"], tablefmt="github"), "",
                   f"![{name}]({plots.ablation_plot(name, curves, agents, folder / f'ablation_{name}.png').name})",
                   ""]
+    lines += _compute_section(runs, agents)
     path.write_text("\n".join(lines))
     return path
+
+
+def _compute_section(runs, agents) -> list[str]:
+    """Mean minutes per job by agent and task, from each result's recorded wall time (one torch
+    thread per job), and the grid's total."""
+    cells = compute_table(runs)
+    tasks = sorted({task for (_, task) in cells})
+    rows = [[agent, *(f"{cells[(agent, t)][1] / cells[(agent, t)][0] / 60:.1f}" if (agent, t) in cells else ""
+                      for t in tasks)] for agent in agents]
+    total_hours = sum(seconds for _, seconds in cells.values()) / 3600
+    jobs = sum(n for n, _ in cells.values())
+    return ["## Compute", "",
+            "Mean minutes of training + evaluation per job (one torch thread each), from the wall times"
+            f" the result files record. All {jobs} jobs: {total_hours:.1f} CPU-hours, i.e. at least"
+            f" {total_hours / 2:.1f} hours of wall time on 2 workers (pool builds and process start-up not"
+            " counted; a shared BC-Pref reference counts once).", "",
+            tabulate(rows, ["agent", *tasks], tablefmt="github"), ""]

@@ -50,6 +50,7 @@ class Run:
     split_config: SplitConfig
     seed: int
     values: dict[str, np.ndarray]  # score -> per-episode values
+    seconds: float = 0.0  # training + evaluation wall time of the job (0 for a shared reference)
 
 
 def load_runs(runs_dir: str | os.PathLike) -> list[Run]:
@@ -87,8 +88,9 @@ def _run(record: dict, reference: dict) -> Run:
     values = episode_scores([e["return"] for e in record["episodes"]], [e["cost"] for e in record["episodes"]],
                             dataset["min_episodic_return"], mean("return", reference), mean("cost", reference),
                             dataset["max_episode_cost"], dataset["kappa"])
+    seconds = 0.0 if "shared_from" in record else float(sum(record.get("wall_time_s", {}).values()))
     return Run(record["agent"], record["task"], split_key(record), SplitConfig(**record["split"]),
-               int(record["seed"]), values)
+               int(record["seed"]), values, seconds)
 
 
 def main_split(runs: list[Run]) -> str:
@@ -213,3 +215,11 @@ def ablation_curves(runs: list[Run]) -> dict[str, dict[tuple[str, str], list[tup
                                                  for m in ("normalized_return", "normalized_cost")}))
         curves[name] = dict(curve)
     return curves
+
+
+def compute_table(runs: list[Run]) -> dict[tuple[str, str], tuple[int, float]]:
+    """(agent, task) -> (jobs, total seconds of training and evaluation), over every split."""
+    cells: dict[tuple[str, str], list[float]] = defaultdict(list)
+    for run in runs:
+        cells[(run.agent, run.task)].append(run.seconds)
+    return {key: (len(values), float(sum(values))) for key, values in sorted(cells.items())}
