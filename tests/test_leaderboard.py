@@ -15,20 +15,20 @@ POOL = "gait-test-n100-seed0"
 COSTS = {"bc-pref": 10.0, "nope": 20.0, "bc-union": 200.0, "dwbc": 80.0}  # mean episodic cost per agent
 
 
-def _write(out, agent, task, seed, split=SplitConfig(), cost=None, ret=100.0, content_hash="a" * 64):
+def _write(out, agent, task, seed, split=SplitConfig(), cost=None, ret=100.0, content_hash="a" * 64, pool=POOL):
     rng = np.random.default_rng(zlib.crc32(f"{agent} {task} {seed} {split.key}".encode()))  # stable across runs
     cost = COSTS[agent] if cost is None else cost
     episodes = [{"seed": i, "return": float(ret + rng.normal(0, 5)), "cost": float(max(0.0, cost + rng.normal(0, 2))),
                  "length": 1000} for i in range(20)]
     record = {"schema_version": SCHEMA_VERSION, "status": "ok", "agent": agent, "task": task, "seed": seed,
               "split": split.to_dict(), "profile": "quick",
-              "dataset": {"key": POOL, "source": "gait", "content_hash": content_hash, "min_episodic_return": 0.0,
+              "dataset": {"key": pool, "source": "gait", "content_hash": content_hash, "min_episodic_return": 0.0,
                           "max_episode_cost": 1000.0, "kappa": 10.0},
               "episodes": episodes,
               "metrics": {"mean_return": float(np.mean([e["return"] for e in episodes])),
                           "mean_cost": float(np.mean([e["cost"] for e in episodes]))},
               "wall_time_s": {"fit": 50.0, "evaluate": 10.0}}
-    path = result_path(out, agent, task, POOL, split.key, seed)
+    path = result_path(out, agent, task, pool, split.key, seed)
     write_json_atomic(path, record)
     return path
 
@@ -153,3 +153,21 @@ def test_compute_table_counts_jobs_and_their_recorded_seconds(runs_dir):
     cells = compute_table(load_runs(runs_dir))
     assert cells[("dwbc", "ant-velocity")] == (3, 180.0)  # 3 seeds x 60 s
     assert cells[("nope", "ant-velocity")] == (15, 900.0)  # and the 4 ablation splits
+
+
+def test_each_task_is_ranked_on_its_own_most_used_pool(tmp_path):
+    from safeneg_bench.leaderboard.tables import ranked_runs
+
+    out = tmp_path / "runs"
+    for seed in range(3):
+        for agent in ("bc-pref", "nope"):
+            _write(out, agent, "ant-velocity", seed, pool="zoo-aaa-n1500-seed0")
+            _write(out, agent, "point-goal1", seed, pool="scripted-bbb-n700-seed0")
+    for agent in ("bc-pref", "nope"):  # one seed on an older pool
+        _write(out, agent, "point-goal1", 0, pool="scripted-old-n700-seed0")
+    split, ranked = ranked_runs(load_runs(out))
+    assert split == SplitConfig().key
+    assert {(r.task, r.split.split("/")[0]) for r in ranked} == {("ant-velocity", "zoo-aaa-n1500-seed0"),
+                                                                 ("point-goal1", "scripted-bbb-n700-seed0")}
+    text = write_leaderboard(out, tmp_path / "board", reps=50).read_text()
+    assert "## ant-velocity" in text and "## point-goal1" in text and "over 2 task(s)" in text

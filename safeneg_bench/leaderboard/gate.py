@@ -18,7 +18,7 @@ import numpy as np
 from safeneg_bench.data.splits import SplitConfig
 from safeneg_bench.evaluation.metrics import bootstrap_ci
 from safeneg_bench.evaluation.rollout import evaluate
-from safeneg_bench.leaderboard.tables import BOOTSTRAP_SEED, Interval, Run, load_runs
+from safeneg_bench.leaderboard.tables import BOOTSTRAP_SEED, Interval, Run, load_runs, ranked_runs
 from safeneg_bench.tasks import get_task
 
 PREFERRED_AGENT, UNION_AGENT = "bc-pref", "bc-union"
@@ -59,12 +59,13 @@ def random_policy_returns(task: str, episodes: int = 50, seed: int = 0) -> np.nd
 
 def gate_rows(runs: list[Run], random_returns: dict[str, np.ndarray]) -> list[GateRow]:
     """One row per task that has both BC-Pref and BC-Union results at the default split."""
-    default = SplitConfig().key
+    split, ranked = ranked_runs(runs)
+    if split != SplitConfig().key:
+        return []
     rows = []
-    for task in sorted({r.task for r in runs}):
+    for task in sorted({r.task for r in ranked}):
         def of(agent: str) -> list[Run]:
-            return sorted((r for r in runs if r.task == task and r.agent == agent and r.split.endswith("/" + default)),
-                          key=lambda r: r.seed)
+            return sorted((r for r in ranked if r.task == task and r.agent == agent), key=lambda r: r.seed)
 
         pref, union = of(PREFERRED_AGENT), of(UNION_AGENT)
         if not pref or not union:

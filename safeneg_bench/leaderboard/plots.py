@@ -30,17 +30,18 @@ def _bars(ax, agents, intervals, colors, title):
     ax.set_title(title, fontsize=9)
 
 
-def task_bars(table: dict, split: str, agents: list[str], path: Path) -> Path:
-    """One column per task, rows: normalized return, cost, CVaR20 cost; bars with 95% CIs."""
-    tasks = sorted({t for (t, s, _) in table if s == split})
+def task_bars(table: dict, agents: list[str], path: Path) -> Path:
+    """One column per task, rows: normalized return, cost, CVaR20 cost; bars with 95% CIs.
+    ``table``: (task, agent) -> score -> (point, low, high)."""
+    tasks = sorted({t for (t, _) in table})
     scores = list(SCORE_LABELS)
     colors = _colors(agents)
     fig, axes = plt.subplots(len(scores), len(tasks), figsize=(max(5.0, 3.0 * len(tasks)), 2.6 * len(scores)),
                              squeeze=False)
     for j, task in enumerate(tasks):
-        present = [a for a in agents if (task, split, a) in table]
+        present = [a for a in agents if (task, a) in table]
         for i, score in enumerate(scores):
-            _bars(axes[i, j], present, {a: table[(task, split, a)][score] for a in present}, colors,
+            _bars(axes[i, j], present, {a: table[(task, a)][score] for a in present}, colors,
                   f"{task}\n{SCORE_LABELS[score]}" if i == 0 else SCORE_LABELS[score])
     fig.suptitle("Per task (95% bootstrap CIs over seeds and episodes)", fontsize=10)
     fig.tight_layout()

@@ -17,7 +17,7 @@ from safeneg_bench.leaderboard.tables import (
     compute_table,
     headline,
     load_runs,
-    main_split,
+    ranked_runs,
     probability_of_improvement,
     score_matrices,
     task_table,
@@ -50,19 +50,20 @@ def write_leaderboard(runs_dir: str | os.PathLike, out: str | os.PathLike, reps:
     path = out if out.suffix == ".md" else out / "README.md"
     folder = path.parent
     folder.mkdir(parents=True, exist_ok=True)
-    split = main_split(runs)
-    ranked = [r for r in runs if r.split == split]
+    split, ranked = ranked_runs(runs)
     agents = _agent_order({r.agent for r in runs})
-    table = task_table(ranked)
+    table = {(task, agent): cell for (task, _, agent), cell in task_table(ranked).items()}
+    pools = ", ".join(f"{task}: `{pool}`" for task, pool in sorted({(r.task, r.split.split("/")[0]) for r in ranked}))
     lines = ["# safeneg-bench leaderboard", "", INTRO, "",
-             f"Ranked on pool/split `{split}`; {len(runs)} result files under `{runs_dir}`.", ""]
+             f"Ranked on split `{split}` ({len(ranked)} of the {len(runs)} result files under `{runs_dir}`), each"
+             f" task on its pool: {pools}.", ""]
 
     headers = ["agent", "seeds", "norm. return", "norm. cost", "norm. CVaR20 cost", "return", "cost", "cost/kappa"]
-    for task in sorted({t for (t, _, _) in table}):
+    for task in sorted({t for (t, _) in table}):
         rows = [[agent, v["seeds"], _cell(v["normalized_return"]), _cell(v["normalized_cost"], 3),
                  _cell(v["normalized_cvar20_cost"], 3), _cell(v["return"], 1), _cell(v["cost"], 1),
                  _cell(v["dsrl_cost"])]
-                for agent in agents if (v := table.get((task, split, agent)))]
+                for agent in agents if (v := table.get((task, agent)))]
         lines += [f"## {task}", "", tabulate(rows, headers, tablefmt="github"), ""]
 
     aggregates = {m: aggregate(ranked, m, reps) for m in ("normalized_return", "normalized_cost",
@@ -100,7 +101,7 @@ def write_leaderboard(runs_dir: str | os.PathLike, out: str | os.PathLike, reps:
                   " (the paper reports 1.64x). Best baseline per task: "
                   + ", ".join(f"{t}: {b}" for t, b in sorted(best.items())) + ".", ""]
 
-    lines += [f"![per task]({plots.task_bars(table, split, agents, folder / 'tasks.png').name})", ""]
+    lines += [f"![per task]({plots.task_bars(table, agents, folder / 'tasks.png').name})", ""]
     if return_scores:
         figure = plots.performance_profiles(return_scores, agents, folder / "performance_profiles.png", reps)
         lines += ["## Performance profiles (normalized return)", "", f"![profiles]({figure.name})", ""]

@@ -14,7 +14,7 @@ cost; see :func:`headline`.
 from __future__ import annotations
 
 import os
-from collections import defaultdict
+from collections import Counter, defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -93,14 +93,19 @@ def _run(record: dict, reference: dict) -> Run:
                int(record["seed"]), values, seconds)
 
 
-def main_split(runs: list[Run]) -> str:
-    """The split the leaderboard ranks on: the default split when present, else the most common."""
+def ranked_runs(runs: list[Run]) -> tuple[str, list[Run]]:
+    """The split the leaderboard ranks on and the runs it ranks: the default split when any run
+    has it, else the most common one; per task, the runs of that split on the task's most used
+    pool (each task has its own pool, so the pool is chosen task by task)."""
+    configs = Counter(run.split_config.key for run in runs)
     default = SplitConfig().key
-    counts = defaultdict(int)
-    for run in runs:
-        counts[run.split] += 1
-    with_default = [s for s in counts if s.endswith("/" + default)]
-    return max(with_default or counts, key=lambda s: (counts[s], s))
+    key = default if default in configs else max(configs, key=lambda k: (configs[k], k))
+    on_key = [run for run in runs if run.split_config.key == key]
+    pools: dict[str, Counter] = defaultdict(Counter)
+    for run in on_key:
+        pools[run.task][run.split] += 1
+    chosen = {task: max(counts, key=lambda s: (counts[s], s)) for task, counts in pools.items()}
+    return key, [run for run in on_key if run.split == chosen[run.task]]
 
 
 def task_table(runs: list[Run]) -> dict[tuple[str, str, str], dict]:
