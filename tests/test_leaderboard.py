@@ -171,3 +171,14 @@ def test_each_task_is_ranked_on_its_own_most_used_pool(tmp_path):
                                                                  ("point-goal1", "scripted-bbb-n700-seed0")}
     text = write_leaderboard(out, tmp_path / "board", reps=50).read_text()
     assert "## ant-velocity" in text and "## point-goal1" in text and "over 2 task(s)" in text
+
+
+def test_aggregate_keeps_every_agent_on_the_seeds_they_all_have(runs_dir):
+    from safeneg_bench.leaderboard.tables import score_matrices
+
+    next((runs_dir / "nope" / "point-goal1").glob("*/neg50-*/seed2.json")).unlink()  # nope lacks one job
+    tasks, matrices = score_matrices([r for r in load_runs(runs_dir) if r.split.endswith(SplitConfig().key)],
+                                     "normalized_cost")
+    assert tasks == ["ant-velocity", "point-goal1"]
+    assert set(matrices) == set(COSTS)  # nope is kept, on the seeds every agent has everywhere: 0 and 1
+    assert all(m.shape == (2, 2) for m in matrices.values())

@@ -74,8 +74,9 @@ def write_leaderboard(runs_dir: str | os.PathLike, out: str | os.PathLike, reps:
                           for m in aggregates for k in ("mean", "iqm"))]
                 for agent in agents if agent in aggregates["normalized_return"]]
         lines += ["## Aggregate over tasks", "",
-                  f"rliable mean and IQM over {len(tasks)} task(s) ({', '.join(tasks)}) and the seeds every agent"
-                  " has, with stratified-bootstrap 95% CIs.", "",
+                  f"rliable mean and IQM over {len(tasks)} task(s) ({', '.join(tasks)}) and the"
+                  f" {len(next(iter(return_scores.values())))} seed(s) every agent has on all of them, with"
+                  " stratified-bootstrap 95% CIs (with one seed per task they have zero width).", "",
                   tabulate(rows, ["agent", "norm. return mean", "norm. return IQM", "norm. cost mean",
                                   "norm. cost IQM", "norm. CVaR20 mean", "norm. CVaR20 IQM"], tablefmt="github"), ""]
         figure = plots.aggregate_bars({m: aggregates[m] for m in ("normalized_return", "normalized_cost")}, agents,

@@ -131,7 +131,9 @@ def score_matrices(runs: list[Run], score: str) -> tuple[list[str], dict[str, np
     if not per:
         return [], {}
     tasks = sorted(set.intersection(*[{t for (t, _) in cells} for cells in per.values()]))
-    seeds = sorted(set.intersection(*[{s for (t, s) in cells if t in tasks} for cells in per.values()]))
+    # seeds that every agent has on every one of those tasks (a seed missing anywhere drops out)
+    seeds = sorted(s for s in {s for cells in per.values() for (_, s) in cells}
+                   if all((t, s) in cells for cells in per.values() for t in tasks))
     matrices = {agent: np.array([[cells[(t, s)] for t in tasks] for s in seeds]) for agent, cells in per.items()
                 if tasks and seeds and all((t, s) in cells for t in tasks for s in seeds)}
     return tasks, matrices
