@@ -2,8 +2,8 @@
 
 Every job needs its BC-Pref reference (same task, seed and split); it is trained on D_P the
 first time a job asks for it and then found on disk. A sweep trains one reference per D_P and
-shares it between splits that have the same D_P (:func:`reference_owners`). A rerun skips finished jobs and, unless
-``retry_failed``, failed ones. A job whose agent raises is marked failed with a one-line reason;
+shares it between splits that have the same D_P (:func:`reference_owners`). A rerun skips
+finished jobs and, unless ``retry_failed``, failed ones. A job whose agent raises is marked failed with a one-line reason;
 the other jobs go on.
 """
 
@@ -19,7 +19,7 @@ import numpy as np
 
 from safeneg_bench.agents import budget_for
 from safeneg_bench.agents.registry import REFERENCE_AGENT, AgentEntry, resolve_agent
-from safeneg_bench.data import SplitConfig, for_agent, make_split
+from safeneg_bench.data import SplitConfig, TrajectoryPool, for_agent, make_split
 from safeneg_bench.data.sources import data_dir, default_pool, ensure_pool, pool_path
 from safeneg_bench.data.views import for_reference
 from safeneg_bench.evaluation.metrics import episode_scores, statistic
@@ -91,14 +91,17 @@ def job_path(job: Job, settings: RunSettings) -> Path:
     return result_path(settings.out, resolve_agent(job.agent).name, job.task, settings.data.key(job.task), job.split.key, job.seed)
 
 
-def check_data(jobs: list[Job], settings: RunSettings) -> None:
+def check_data(jobs: list[Job], settings: RunSettings) -> dict[str, TrajectoryPool]:
     """Build any missing pool and try every split before training anything, so that a request
-    the data cannot meet fails at once, with the pool's counts, instead of job by job."""
+    the data cannot meet fails at once, with the pool's counts, instead of job by job. Returns
+    the pools by task."""
+    pools = {}
     for task in sorted({j.task for j in jobs}):
         source, size = settings.data.resolve(task)
-        pool = ensure_pool(task, source, size, settings.data.pool_seed, progress=settings.progress)
+        pools[task] = pool = ensure_pool(task, source, size, settings.data.pool_seed, progress=settings.progress)
         for split, seed in sorted({(j.split, j.seed) for j in jobs if j.task == task}, key=str):
             make_split(pool, split, seed)
+    return pools
 
 
 def job_state(job: Job, settings: RunSettings) -> str | None:
@@ -149,24 +152,20 @@ def run_job(job: Job, settings: RunSettings) -> dict:
     return record
 
 
-def reference_owners(references: list[Job], settings: RunSettings) -> dict[Job, Job]:
+def reference_owners(references: list[Job], pools: dict[str, TrajectoryPool],
+                     settings: RunSettings) -> dict[Job, Job]:
     """BC-Pref job -> the BC-Pref job whose result it shares (itself when it trains its own).
 
     BC-Pref sees only D_P and its seed, so two splits with the same D_P give the same BC-Pref;
     splits that differ only in |D_N| do (``make_split`` permutes the preferred trajectories on
     their own), so the neg_size ablation trains one reference per (task, seed), not five. A job
     with a finished result is preferred as the owner, then the first in order."""
-    owners: dict[Job, Job] = {}
-    for task in sorted({j.task for j in references}):
-        source, size = settings.data.resolve(task)
-        pool = ensure_pool(task, source, size, settings.data.pool_seed, progress=settings.progress)
-        first: dict[tuple[int, bytes], Job] = {}
-        jobs = [j for j in references if j.task == task]
-        for job in sorted(jobs, key=lambda j: job_state(j, settings) != "ok"):  # stable: finished ones first
-            first.setdefault((job.seed, make_split(pool, job.split, job.seed).preferred.tobytes()), job)
-        for job in jobs:
-            owners[job] = first[(job.seed, make_split(pool, job.split, job.seed).preferred.tobytes())]
-    return owners
+    keys = {job: (job.task, job.seed, make_split(pools[job.task], job.split, job.seed).preferred.tobytes())
+            for job in references}
+    owners: dict[tuple, Job] = {}
+    for job in sorted(references, key=lambda j: job_state(j, settings) != "ok"):  # stable: finished first
+        owners.setdefault(keys[job], job)
+    return {job: owners[keys[job]] for job in references}
 
 
 def share_reference(owner: Job, job: Job, settings: RunSettings) -> dict:

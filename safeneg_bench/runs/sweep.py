@@ -92,11 +92,11 @@ def run_sweep(jobs: list[Job], settings: RunSettings, workers: int = 1, backend:
     for job in jobs:
         resolve_agent(job.agent)  # unknown agents fail before any work
     _remove_stale_temporaries(Path(settings.out))
-    check_data(jobs, settings)
+    pools = check_data(jobs, settings)
     requested = list(dict.fromkeys(jobs))  # keep order, drop repeats
     outcome = Outcome(skipped=[j for j in requested if not needs_run(j, settings)])
     all_references = _reference_jobs(requested)
-    owners = reference_owners(all_references, settings)
+    owners = reference_owners(all_references, pools, settings)
     references = [j for j in all_references if needs_run(j, settings)]
     shared = [j for j in references if owners[j] != j]
     others = [j for j in requested if needs_run(j, settings) and j not in references]
