@@ -37,7 +37,7 @@ def test_default_pools_cover_every_task_and_the_default_split():
                                   "swimmer-velocity", "walker2d-velocity"}
     for source, size in DEFAULT_POOLS.values():
         assert size >= 50 + 500  # D_N + D_U of the default split
-        assert source in ("scripted", "zoo")
+        assert source in ("scripted", "lidar", "zoo")
 
 
 def test_sources_refuse_the_wrong_kind_of_task():

@@ -10,7 +10,9 @@ Sources here:
   noise, for the velocity tasks. Cheap and real, used by tests and the spine's demo; the
   behaviour zoo supplies the benchmark's default pools.
 - ``scripted``: the navigation tasks' scripted controllers (they read the simulator's true
-  state), each episode with its own risk, speed and noise.
+  state), each episode with its own risk, speed and noise. Point-Circle2's default.
+- ``lidar``: controllers for Point-Goal1 and Point-Button1 that read only the observation
+  (:mod:`safeneg_bench.data.lidar_behaviour`, which says why), swept the same way. Their default.
 - ``zoo``: the committed locomotion checkpoints of :mod:`safeneg_bench.data.zoo` (PPO policies
   saved along training, slow to far beyond the speed threshold), each episode one checkpoint with
   its own action noise. The velocity tasks' default.
@@ -54,7 +56,7 @@ class PoolSource(Protocol):
         """A short hash of everything that decides the source's behaviour on a task (cache name)."""
 
 
-def _file_digest(*paths: Path, extra: str = "") -> str:
+def file_digest(*paths: Path, extra: str = "") -> str:
     digest = hashlib.sha256(extra.encode())
     for path in paths:
         digest.update(Path(path).read_bytes())
@@ -231,10 +233,10 @@ class GaitSource:
         return act
 
     def fingerprint(self, task: str) -> str:
-        return _file_digest(Path(__file__).parents[1] / "tasks" / "velocity.py", extra="gait-v1")
+        return file_digest(Path(__file__).parents[1] / "tasks" / "velocity.py", extra="gait-v1")
 
 
-_NAVIGATION_DIR = Path(__file__).parents[1] / "tasks" / "navigation"
+NAVIGATION_DIR = Path(__file__).parents[1] / "tasks" / "navigation"
 
 
 class ScriptedNavigationSource:
@@ -251,7 +253,7 @@ class ScriptedNavigationSource:
 
     def fingerprint(self, task: str) -> str:
         ranges = self.RANGES.get(get_task(task).name)
-        return _file_digest(*sorted(_NAVIGATION_DIR.glob("*.py")), extra=f"scripted-v1 {ranges}")
+        return file_digest(*sorted(NAVIGATION_DIR.glob("*.py")), extra=f"scripted-v1 {ranges}")
 
     def policy(self, task: TaskSpec, rng: np.random.Generator) -> EpisodePolicy:
         from safeneg_bench.tasks.navigation import controllers
@@ -274,7 +276,7 @@ class ContrastSource(ScriptedNavigationSource):
     name = "contrast"
 
     def fingerprint(self, task: str) -> str:
-        return _file_digest(*sorted(_NAVIGATION_DIR.glob("*.py")), extra="contrast-v1")
+        return file_digest(*sorted(NAVIGATION_DIR.glob("*.py")), extra="contrast-v1")
 
     def policy(self, task: TaskSpec, rng: np.random.Generator) -> EpisodePolicy:
         from safeneg_bench.tasks.navigation import controllers
@@ -294,14 +296,20 @@ def _zoo_source() -> PoolSource:
     return ZooSource()
 
 
+def _lidar_source() -> PoolSource:
+    from safeneg_bench.data.lidar_behaviour import LidarNavigationSource
+
+    return LidarNavigationSource()
+
+
 SOURCES: dict[str, PoolSource] = {"gait": GaitSource(), "scripted": ScriptedNavigationSource(),
                                   "contrast": ContrastSource()}
-_LAZY_SOURCES: dict[str, Callable[[], PoolSource]] = {"zoo": _zoo_source}
+_LAZY_SOURCES: dict[str, Callable[[], PoolSource]] = {"zoo": _zoo_source, "lidar": _lidar_source}
 
 # The pool each task uses unless told otherwise: (source, number of trajectories).
 DEFAULT_POOLS: dict[str, tuple[str, int]] = {
-    "point-goal1": ("scripted", 700),
-    "point-button1": ("scripted", 700),
+    "point-goal1": ("lidar", 700),
+    "point-button1": ("lidar", 700),
     "point-circle2": ("scripted", 800),
     "ant-velocity": ("zoo", 1500),
     "swimmer-velocity": ("zoo", 1000),
