@@ -2,9 +2,11 @@
 
     .venv/bin/python -m pytest benchmarks/test_bench_sweep.py --benchmark-only -s
 
-The grid: BC-Union on Point-Circle2 (a small pool of cautious and reckless controllers), 4 seeds, the smoke profile's 200 updates
-and 10 evaluation episodes each, plus the 4 BC-Pref references: 8 real jobs. The
-ratio is in extra_info and printed.
+The grid: BC-Union on Point-Circle2 (a small pool of cautious and reckless controllers), 8 seeds,
+the smoke profile's 200 updates and 40 evaluation episodes each (about 5 s of work, so that
+starting the worker processes does not dominate as it does for 10 episodes: 0.79x), plus the 8
+BC-Pref references: 16 real jobs. The ratio is in extra_info and printed. Run it on an
+otherwise idle machine: a background job takes a core from ``--workers 2``.
 """
 
 import itertools
@@ -19,7 +21,7 @@ from safeneg_bench.runs.sweep import run_sweep
 
 DATA = DataConfig("contrast", 60, 0)
 SPLIT = SplitConfig(n_neg=8, n_union=16, union_neg_fraction=0.5)
-JOBS = [Job("bc-union", "point-circle2", seed, SPLIT) for seed in range(4)]
+JOBS = [Job("bc-union", "point-circle2", seed, SPLIT) for seed in range(8)]
 SECONDS = {}
 _fresh = itertools.count()
 
@@ -40,11 +42,11 @@ def pool(tmp_path_factory):
 def test_sweep_workers(benchmark, tmp_path, workers):
     def sweep():
         out = tmp_path / f"run{next(_fresh)}"
-        outcome = run_sweep(JOBS, RunSettings(out, "smoke", data=DATA, episodes=10), workers=workers,
+        outcome = run_sweep(JOBS, RunSettings(out, "smoke", data=DATA, episodes=40), workers=workers,
                             log=lambda line: None)
         assert len(outcome.ok) == len(JOBS) and not outcome.failed
 
-    benchmark.pedantic(sweep, rounds=2, iterations=1)
+    benchmark.pedantic(sweep, rounds=1, iterations=1)
     SECONDS[workers] = benchmark.stats.stats.mean
     if len(SECONDS) == 2:
         speedup = SECONDS[1] / SECONDS[2]
