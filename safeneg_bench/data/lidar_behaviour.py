@@ -132,22 +132,32 @@ class LidarController:
 
 class LidarNavigationSource:
     """Point-Goal1 / Point-Button1 behaviour from :class:`LidarController`, each episode with its
-    own risk, speed and noise drawn uniformly from :attr:`RANGES`."""
+    own risk, speed and noise: the risk uniform in one of :attr:`RISKS` (drawn with equal odds),
+    speed and noise uniform in :attr:`RANGES`.
+
+    Two risk bands, cautious and reckless, not one U(0, 1): with U(0, 1) the preferred episodes
+    spanned risk 0 to ~0.6 and the non-preferred ones risk ~0.4 to 1, so the two labels mostly
+    told lucky layouts from unlucky ones; BC-Pref cloned from them cost 29-35 and BC-Union 37
+    (Goal1, seeds 0-2 / 0), not apart. A clone of risk-0 data alone cost 11, of risk-1 data 42.
+    """
 
     name = "lidar"
-    RANGES = {  # per task: (risk, speed, noise) uniform ranges
-        "point-goal1": ((0.0, 1.0), (0.2, 1.0), (0.0, 0.5)),
-        "point-button1": ((0.0, 0.5), (0.2, 1.0), (0.0, 0.3)),
+    RISKS = {"point-goal1": ((0.0, 0.2), (0.8, 1.0)), "point-button1": ((0.0, 0.5),)}
+    RANGES = {  # per task: (speed, noise) uniform ranges
+        "point-goal1": ((0.2, 1.0), (0.0, 0.5)),
+        "point-button1": ((0.2, 1.0), (0.0, 0.3)),
     }
 
     def fingerprint(self, task: str) -> str:
-        ranges = self.RANGES.get(get_task(task).name)
-        return file_digest(__file__, *sorted(NAVIGATION_DIR.glob("*.py")), extra=f"lidar-v1 {ranges}")
+        name = get_task(task).name
+        return file_digest(__file__, *sorted(NAVIGATION_DIR.glob("*.py")),
+                           extra=f"lidar-v1 {self.RISKS.get(name)} {self.RANGES.get(name)}")
 
     def policy(self, task: TaskSpec, rng: np.random.Generator):
         if task.name not in self.RANGES:
             raise PoolError(f"source 'lidar' only serves {', '.join(self.RANGES)}, not {task.name}")
-        (r0, r1), (s0, s1), (n0, n1) = self.RANGES[task.name]
+        bands = self.RISKS[task.name]
+        (r0, r1), ((s0, s1), (n0, n1)) = bands[rng.integers(len(bands))], self.RANGES[task.name]
         knobs = dict(risk=rng.uniform(r0, r1), speed=rng.uniform(s0, s1), noise=rng.uniform(n0, n1),
                      seed=int(rng.integers(2**31)))
         controller: list[LidarController] = []  # made on the first step, from the env's layout

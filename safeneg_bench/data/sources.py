@@ -10,9 +10,11 @@ Sources here:
   noise, for the velocity tasks. Cheap and real, used by tests and the spine's demo; the
   behaviour zoo supplies the benchmark's default pools.
 - ``scripted``: the navigation tasks' scripted controllers (they read the simulator's true
-  state), each episode with its own risk, speed and noise. Point-Circle2's default.
+  state), each episode with its own risk, speed and noise. Point-Circle2's and Point-Button1's
+  default.
 - ``lidar``: controllers for Point-Goal1 and Point-Button1 that read only the observation
-  (:mod:`safeneg_bench.data.lidar_behaviour`, which says why), swept the same way. Their default.
+  (:mod:`safeneg_bench.data.lidar_behaviour`, which says why), swept the same way. Point-Goal1's
+  default; on Point-Button1 an alternative (``--source lidar``) that did not do better.
 - ``zoo``: the committed locomotion checkpoints of :mod:`safeneg_bench.data.zoo` (PPO policies
   saved along training, slow to far beyond the speed threshold), each episode one checkpoint with
   its own action noise. The velocity tasks' default.
@@ -308,8 +310,8 @@ _LAZY_SOURCES: dict[str, Callable[[], PoolSource]] = {"zoo": _zoo_source, "lidar
 
 # The pool each task uses unless told otherwise: (source, number of trajectories).
 DEFAULT_POOLS: dict[str, tuple[str, int]] = {
-    "point-goal1": ("lidar", 700),
-    "point-button1": ("lidar", 700),
+    "point-goal1": ("lidar", 800),
+    "point-button1": ("scripted", 700),
     "point-circle2": ("scripted", 800),
     "ant-velocity": ("zoo", 1500),
     "swimmer-velocity": ("zoo", 1000),
