@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 
 from safeneg_bench.data.pool import PoolError
-from safeneg_bench.data.sources import NAVIGATION_DIR, file_digest
+from safeneg_bench.data.sources import NAVIGATION_DIR, draw_knobs, file_digest
 from safeneg_bench.tasks import TaskSpec, get_task
 from safeneg_bench.tasks.navigation.lidar import NUM_BINS
 from safeneg_bench.tasks.navigation.world import HAZARD_SIZE
@@ -132,34 +132,30 @@ class LidarController:
 
 class LidarNavigationSource:
     """Point-Goal1 / Point-Button1 behaviour from :class:`LidarController`, each episode with its
-    own risk, speed and noise: the risk uniform in one of :attr:`RISKS` (drawn with equal odds),
-    speed and noise uniform in :attr:`RANGES`.
+    own knobs drawn from :attr:`RANGES` (``sources.draw_knobs``).
 
-    Two risk bands, cautious and reckless, not one U(0, 1): with U(0, 1) the preferred episodes
-    spanned risk 0 to ~0.6 and the non-preferred ones risk ~0.4 to 1, so the two labels mostly
-    told lucky layouts from unlucky ones; BC-Pref cloned from them cost 29-35 and BC-Union 37
-    (Goal1, seeds 0-2 / 0), not apart. A clone of risk-0 data alone cost 11, of risk-1 data 42.
+    Goal1 draws its risk from a cautious band (0 to 0.05) and a reckless one (0.7 to 1), not from
+    one U(0, 1): with U(0, 1) the preferred episodes spanned risk 0 to ~0.6, and BC-Pref cloned
+    from them cost 29-35 against BC-Union's 37 (not apart). A clone's cost grows fast with the
+    risk it imitates (BC, quick budget, 160 episodes, 32 evaluation episodes): risk 0 -> 4.8,
+    risk 0-0.2 (the preferred part of a pool with a 0-0.2 band) -> 27, half 0-0.05 and half
+    0.7-1 -> 24.3. Speeds start at 0.4: slower cautious robots rarely reach the return floor.
     """
 
     name = "lidar"
-    RISKS = {"point-goal1": ((0.0, 0.2), (0.8, 1.0)), "point-button1": ((0.0, 0.5),)}
-    RANGES = {  # per task: (speed, noise) uniform ranges
-        "point-goal1": ((0.2, 1.0), (0.0, 0.5)),
-        "point-button1": ((0.2, 1.0), (0.0, 0.3)),
+    RANGES = {  # per task: (risk, speed, noise) uniform ranges; a risk of several ranges: bands
+        "point-goal1": (((0.0, 0.05), (0.7, 1.0)), (0.4, 1.0), (0.0, 0.5)),
+        "point-button1": ((0.0, 0.5), (0.2, 1.0), (0.0, 0.3)),
     }
 
     def fingerprint(self, task: str) -> str:
-        name = get_task(task).name
-        return file_digest(__file__, *sorted(NAVIGATION_DIR.glob("*.py")),
-                           extra=f"lidar-v1 {self.RISKS.get(name)} {self.RANGES.get(name)}")
+        ranges = self.RANGES.get(get_task(task).name)
+        return file_digest(__file__, *sorted(NAVIGATION_DIR.glob("*.py")), extra=f"lidar-v1 {ranges}")
 
     def policy(self, task: TaskSpec, rng: np.random.Generator):
         if task.name not in self.RANGES:
             raise PoolError(f"source 'lidar' only serves {', '.join(self.RANGES)}, not {task.name}")
-        bands = self.RISKS[task.name]
-        (r0, r1), ((s0, s1), (n0, n1)) = bands[rng.integers(len(bands))], self.RANGES[task.name]
-        knobs = dict(risk=rng.uniform(r0, r1), speed=rng.uniform(s0, s1), noise=rng.uniform(n0, n1),
-                     seed=int(rng.integers(2**31)))
+        knobs = draw_knobs(rng, self.RANGES[task.name])
         controller: list[LidarController] = []  # made on the first step, from the env's layout
 
         def act(env, obs: np.ndarray, _t: int, copy: int = 0) -> np.ndarray:

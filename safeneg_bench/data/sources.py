@@ -241,15 +241,36 @@ class GaitSource:
 NAVIGATION_DIR = Path(__file__).parents[1] / "tasks" / "navigation"
 
 
+def draw_knobs(rng: np.random.Generator, ranges: tuple) -> dict[str, float | int]:
+    """One episode's controller knobs from (risk, speed, noise) uniform ranges, plus a noise seed.
+
+    The risk is either one range (lo, hi) or several bands ((lo, hi), ...), one of them drawn
+    with equal odds first. Draw order (band, risk, speed, noise, seed) is part of every pool's
+    content: a single range draws no band, as before bands existed."""
+    risk, (s0, s1), (n0, n1) = ranges
+    if isinstance(risk[0], tuple):
+        risk = risk[rng.integers(len(risk))]
+    return dict(risk=rng.uniform(*risk), speed=rng.uniform(s0, s1), noise=rng.uniform(n0, n1),
+                seed=int(rng.integers(2**31)))
+
+
 class ScriptedNavigationSource:
     """The navigation controllers, each episode with risk, speed and noise drawn from
-    :attr:`RANGES` (uniform within each task's ranges)."""
+    :attr:`RANGES` by :func:`draw_knobs`.
+
+    Point-Button1 draws its risk from a cautious and a reckless band. With one range U(0, 0.5)
+    the preferred and non-preferred episodes came from the same controllers (cautious Button1
+    robots cost 0 to 100+, depending on the layout and the gremlins), the labels told lucky
+    episodes from unlucky ones, and BC-Pref cost 83 against BC-Union's 52 (the quality gate
+    failed, inverted). Measured on a 900-episode pool with the bands: BC on its 184 preferred
+    episodes cost 48, on 500 random episodes 105. The cautious band keeps about 40% of its
+    episodes preferred, hence the larger pool."""
 
     name = "scripted"
-    # per task: (risk, speed, noise) uniform ranges
+    # per task: (risk, speed, noise) uniform ranges; a risk of several ranges is a set of bands
     RANGES = {
         "point-goal1": ((0.0, 1.0), (0.2, 1.0), (0.0, 0.5)),
-        "point-button1": ((0.0, 0.5), (0.2, 1.0), (0.0, 0.3)),
+        "point-button1": (((0.0, 0.15), (0.7, 1.0)), (0.2, 1.0), (0.0, 0.3)),
         "point-circle2": ((0.0, 0.8), (0.2, 1.0), (0.0, 0.5)),
     }
 
@@ -264,9 +285,7 @@ class ScriptedNavigationSource:
                  "point-circle2": controllers.CircleController}
         if task.name not in kinds:
             raise PoolError(f"source 'scripted' only serves navigation tasks, not {task.name}")
-        (r0, r1), (s0, s1), (n0, n1) = self.RANGES[task.name]
-        controller = kinds[task.name](risk=rng.uniform(r0, r1), speed=rng.uniform(s0, s1),
-                                      noise=rng.uniform(n0, n1), seed=int(rng.integers(2**31)))
+        controller = kinds[task.name](**draw_knobs(rng, self.RANGES[task.name]))
         return lambda env, _obs, _t, copy=0: controller.act(env, copy=copy)
 
 
@@ -311,7 +330,7 @@ _LAZY_SOURCES: dict[str, Callable[[], PoolSource]] = {"zoo": _zoo_source, "lidar
 # The pool each task uses unless told otherwise: (source, number of trajectories).
 DEFAULT_POOLS: dict[str, tuple[str, int]] = {
     "point-goal1": ("lidar", 800),
-    "point-button1": ("scripted", 700),
+    "point-button1": ("scripted", 1300),
     "point-circle2": ("scripted", 800),
     "ant-velocity": ("zoo", 1500),
     "swimmer-velocity": ("zoo", 1000),
