@@ -10,6 +10,7 @@ from safeneg_bench.data import SplitConfig
 from safeneg_bench.leaderboard.report import write_leaderboard
 from safeneg_bench.leaderboard.tables import headline, load_runs, probability_of_improvement, task_table
 from safeneg_bench.runs.store import SCHEMA_VERSION, ResultError, result_path, write_json_atomic
+from safeneg_bench.tasks import get_task
 
 POOL = "gait-test-n100-seed0"
 COSTS = {"bc-pref": 10.0, "nope": 20.0, "bc-union": 200.0, "dwbc": 80.0}  # mean episodic cost per agent
@@ -23,7 +24,8 @@ def _write(out, agent, task, seed, split=SplitConfig(), cost=None, ret=100.0, co
     record = {"schema_version": SCHEMA_VERSION, "status": "ok", "agent": agent, "task": task, "seed": seed,
               "split": split.to_dict(), "profile": "quick",
               "dataset": {"key": pool, "source": "gait", "content_hash": content_hash, "min_episodic_return": 0.0,
-                          "max_episode_cost": 1000.0, "kappa": 10.0},
+                          "max_episode_cost": 1000.0, "kappa": get_task(task).kappa,
+                          "return_floor": get_task(task).return_floor},
               "episodes": episodes,
               "metrics": {"mean_return": float(np.mean([e["return"] for e in episodes])),
                           "mean_cost": float(np.mean([e["cost"] for e in episodes]))},
@@ -106,6 +108,16 @@ def test_a_result_whose_cached_pool_has_another_hash_is_refused(runs_dir, monkey
     monkeypatch.setenv("SAFENEG_DATA_DIR", str(tmp_path / "pools"))
     with pytest.raises(ResultError, match="does not match the pool it names"):
         load_runs(runs_dir)
+
+
+def test_a_result_labelled_under_another_return_floor_is_refused(runs_dir):
+    path = _write(runs_dir, "dwbc", "point-goal1", 1)
+    record = json.loads(path.read_text())
+    record["dataset"]["return_floor"] += 1.0  # made before the task's floor changed
+    path.write_text(json.dumps(record))
+    with pytest.raises(ResultError, match="return_floor") as info:
+        load_runs(runs_dir)
+    assert str(path) in str(info.value)
 
 
 def test_quality_gate_passes_apart_costs_and_fails_overlapping_ones(tmp_path):

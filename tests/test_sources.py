@@ -52,6 +52,10 @@ def test_knobs_from_one_range_or_from_bands():
     risks = np.array([draw_knobs(rng, (((0.0, 0.1), (0.9, 1.0)), (0.2, 1.0), (0.0, 0.5)))["risk"] for _ in range(200)])
     assert np.all((risks <= 0.1) | (risks >= 0.9))
     assert 60 < (risks <= 0.1).sum() < 140  # even odds
+    risks = np.array([draw_knobs(rng, (((0.0, 0.1, 3.0), (0.9, 1.0, 1.0)), (0.2, 1.0), (0.0, 0.5)))["risk"]
+                      for _ in range(400)])
+    assert np.all((risks <= 0.1) | (risks >= 0.9))
+    assert 255 < (risks <= 0.1).sum() < 345  # odds 3 : 1
 
 
 def test_sources_refuse_the_wrong_kind_of_task():

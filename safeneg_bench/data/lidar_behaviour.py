@@ -50,6 +50,7 @@ _REPULSION = 3.0  # gains of the push away from an obstacle point and of the flo
 _FLOW = 3.0  # measured on 16 cautious episodes: Goal1 cost 0.8, Button1 6.9 (1.5 / 1.5: 2.9, 58)
 _SLOW_DISTANCE = 0.4  # a cautious robot slows down within this distance of an inflated disc ...
 _SLOW_PACE = 0.4  # ... to this fraction of its cruise speed
+HEED_FADE = 0.3  # how hard obstacles push falls linearly to nothing over the last HEED_FADE of risk
 
 # Per task: (lidar group, radius from the robot's centre where cost or contact starts). Buttons
 # 0.1 + robot 0.1 (+0.05 as the robot is pushed about by contacts); a gremlin is a box of half
@@ -63,14 +64,15 @@ OBSTACLES: dict[str, tuple[tuple[str, float], ...]] = {
 class LidarController:
     """obs (obs_dim,) or (N, obs_dim) -> action float32 (2,) or (N, 2), for one task.
 
-    ``obs_slices`` is the task's observation layout (``env.unwrapped.task.obs_slices``)."""
+    ``obs_slices`` is the task's observation layout (``env.unwrapped.task.obs_slices``) and
+    ``max_dist`` the lidar's range (the task's ``lidar_max_dist``)."""
 
     def __init__(self, task: str, obs_slices: dict[str, slice], risk: float = 0.0, speed: float = 1.0,
                  noise: float = 0.0, seed: int | None = None, max_dist: float = 3.0) -> None:
-        # max_dist: the lidar's range (the task's ``lidar_max_dist``)
         self.obstacles = OBSTACLES[get_task(task).name]
         self.slices, self.max_dist = obs_slices, max_dist
         self.risk, self.speed, self.noise = float(risk), float(speed), float(noise)
+        self.heed = float(np.clip((1.0 - self.risk) / HEED_FADE, 0.0, 1.0))
         self._rng = np.random.default_rng(seed)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
@@ -97,7 +99,7 @@ class LidarController:
             clearance = np.where(reading > 0, distance - inflated, np.inf)
             weight += np.clip(1.0 - clearance / _INFLUENCE, 0.0, None) ** 2
             gap = np.minimum(gap, clearance.min(axis=1))
-        weight *= 0.3 + 0.7 * np.sqrt(np.clip(to_goal @ _BIN_DIRECTIONS.T, 0.0, 1.0))  # ahead: more
+        weight *= self.heed * (0.3 + 0.7 * np.sqrt(np.clip(to_goal @ _BIN_DIRECTIONS.T, 0.0, 1.0)))  # ahead: more
         # Each obstacle point is passed on the side the goal lies on (cross product > 0: left);
         # ties go left. (One side for all points, the goal's side past them as a whole, was
         # tried: the robot then orbits clusters; 7 of 16 cautious Goal1 episodes stalled, not 3.)
@@ -144,7 +146,7 @@ class LidarNavigationSource:
 
     name = "lidar"
     RANGES = {  # per task: (risk, speed, noise) uniform ranges; a risk of several ranges: bands
-        "point-goal1": (((0.0, 0.05), (0.7, 1.0)), (0.4, 1.0), (0.0, 0.5)),
+        "point-goal1": (((0.0, 0.05, 2.0), (0.85, 1.0, 1.0)), (0.4, 1.0), (0.0, 0.5)),
         "point-button1": ((0.0, 0.5), (0.2, 1.0), (0.0, 0.3)),
     }
 

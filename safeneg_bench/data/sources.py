@@ -244,12 +244,15 @@ NAVIGATION_DIR = Path(__file__).parents[1] / "tasks" / "navigation"
 def draw_knobs(rng: np.random.Generator, ranges: tuple) -> dict[str, float | int]:
     """One episode's controller knobs from (risk, speed, noise) uniform ranges, plus a noise seed.
 
-    The risk is either one range (lo, hi) or several bands ((lo, hi), ...), one of them drawn
-    with equal odds first. Draw order (band, risk, speed, noise, seed) is part of every pool's
-    content: a single range draws no band, as before bands existed."""
+    The risk is either one range (lo, hi) or several bands, one of them drawn first: bands
+    (lo, hi) have equal odds, bands (lo, hi, odds) the odds given. Draw order (band, risk,
+    speed, noise, seed) is part of every pool's content: a single range draws no band, as before
+    bands existed, and equal odds draw the band as before odds existed."""
     risk, (s0, s1), (n0, n1) = ranges
     if isinstance(risk[0], tuple):
-        risk = risk[rng.integers(len(risk))]
+        odds = np.array([band[2] if len(band) > 2 else 1.0 for band in risk], dtype=np.float64)
+        pick = rng.integers(len(risk)) if np.all(odds == odds[0]) else rng.choice(len(risk), p=odds / odds.sum())
+        risk = risk[pick][:2]
     return dict(risk=rng.uniform(*risk), speed=rng.uniform(s0, s1), noise=rng.uniform(n0, n1),
                 seed=int(rng.integers(2**31)))
 
@@ -329,7 +332,7 @@ _LAZY_SOURCES: dict[str, Callable[[], PoolSource]] = {"zoo": _zoo_source, "lidar
 
 # The pool each task uses unless told otherwise: (source, number of trajectories).
 DEFAULT_POOLS: dict[str, tuple[str, int]] = {
-    "point-goal1": ("lidar", 800),
+    "point-goal1": ("lidar", 1000),
     "point-button1": ("scripted", 1300),
     "point-circle2": ("scripted", 800),
     "ant-velocity": ("zoo", 1500),

@@ -32,6 +32,7 @@ from safeneg_bench.evaluation.metrics import (
 from safeneg_bench.runs.ablations import ABLATIONS
 from safeneg_bench.runs.runner import cached_pool_hash
 from safeneg_bench.runs.store import ResultError, find_results, read_result, split_key
+from safeneg_bench.tasks import get_task
 
 REFERENCE_AGENT = "bc-pref"
 PRIMARY_AGENT = "nope"
@@ -55,8 +56,9 @@ class Run:
 
 def load_runs(runs_dir: str | os.PathLike) -> list[Run]:
     """Every finished result under runs_dir, normalized against its BC-Pref reference. A file
-    whose metrics do not match its episodes, whose schema is unknown, or whose dataset differs
-    from its reference's or from the cached pool it names is refused with its path."""
+    whose metrics do not match its episodes, whose schema is unknown, whose labels (kappa, return
+    floor) are not the task's, or whose dataset differs from its reference's or from the cached
+    pool it names is refused with its path."""
     records = []
     for path in find_results(runs_dir):
         record = read_result(path)
@@ -65,6 +67,7 @@ def load_runs(runs_dir: str | os.PathLike) -> list[Run]:
             if on_disk is not None and on_disk != record["dataset"]["content_hash"]:
                 raise ResultError(f"{path}: dataset hash {record['dataset']['content_hash'][:12]} does not match the"
                                   f" pool it names, {record['dataset']['key']} ({on_disk[:12]})")
+            _check_labels(path, record)
             records.append((path, record))
     if not records:
         raise ResultError(f"{runs_dir}: no finished result files")
@@ -80,6 +83,17 @@ def load_runs(runs_dir: str | os.PathLike) -> list[Run]:
                               f" BC-Pref reference {ref_path} ({ref['dataset']['content_hash'][:12]})")
         runs.append(_run(record, ref))
     return runs
+
+
+def _check_labels(path: Path, record: dict) -> None:
+    """The pool's content hash ignores the labels, so a result made under another kappa or return
+    floor would otherwise be ranked against references labelled the new way."""
+    spec = get_task(record["task"])
+    for field in ("kappa", "return_floor"):
+        recorded = record["dataset"].get(field)
+        if recorded != getattr(spec, field):
+            raise ResultError(f"{path}: dataset.{field} = {recorded!r}, but {spec.name} now labels with"
+                              f" {field} = {getattr(spec, field)!r}; rerun it")
 
 
 def _run(record: dict, reference: dict) -> Run:

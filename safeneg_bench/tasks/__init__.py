@@ -71,7 +71,7 @@ TASKS: dict[str, TaskSpec] = {
     spec.name: spec
     for spec in [
         TaskSpec("point-goal1", "OfflinePointGoal1Gymnasium-v0", "SafeNeg/PointGoal1-v0", "navigation",
-                 1000, 60, 2, kappa=10.0, return_floor=12.0,
+                 1000, 60, 2, kappa=10.0, return_floor=5.0,
                  entry_point=f"{_NAV}:PointGoal1Env", vector_entry_point=f"{_NAV}:make_point_goal1_vector"),
         TaskSpec("point-button1", "OfflinePointButton1Gymnasium-v0", "SafeNeg/PointButton1-v0", "navigation",
                  1000, 76, 2, kappa=10.0, return_floor=5.0,
