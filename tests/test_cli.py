@@ -70,6 +70,20 @@ def test_run_resume_leaderboard_end_to_end(tmp_path):
 
 
 @pytest.mark.slow
+def test_demo_runs_every_agent_on_the_default_pool_and_writes_the_leaderboard(tmp_path):
+    # make demo's path at the smoke budget: Point-Circle2's default pool (built here, 800
+    # episodes), the five agents and BC-Pref through the runner, then the leaderboard and plots
+    result = cli("demo", "--profile", "smoke", "--workers", "2", "--out", tmp_path / "demo")
+    assert "5 jobs run (+1 BC-Pref references)" in result.stdout and "0 failed" in result.stdout
+    results = sorted((tmp_path / "demo" / "runs").rglob("seed0.json"))
+    assert {path.relative_to(tmp_path / "demo" / "runs").parts[0] for path in results} == {
+        "nope", "bc-union", "dwbc", "safedice", "ipl", "bc-pref"}
+    assert all("/scripted-" in str(path) for path in results)  # the default pool, not a test pool
+    board = tmp_path / "demo" / "leaderboard"
+    assert "| nope" in (board / "README.md").read_text() and sorted(board.glob("*.png"))
+
+
+@pytest.mark.slow
 def test_same_seed_same_numbers(tmp_path):
     for name in ("a", "b"):
         cli("run", "--agent", "bc-union", "--task", "point-circle2", *TINY, "--out", tmp_path / name)
