@@ -110,6 +110,22 @@ def test_a_result_whose_cached_pool_has_another_hash_is_refused(runs_dir, monkey
         load_runs(runs_dir)
 
 
+def test_ablation_curves_hold_only_ablated_agents_on_common_seeds(runs_dir):
+    from safeneg_bench.leaderboard.tables import ablation_curves
+
+    before = ablation_curves(load_runs(runs_dir))["neg_size"]
+    # bc-union and dwbc ran the default split only; bc-pref is the normalizer
+    assert set(before) == {("ant-velocity", "nope"), ("point-goal1", "nope"), ("aggregate", "nope")}
+    costs = [stats["normalized_cost"][0] for _, stats in before[("aggregate", "nope")]]
+    assert [value for value, _ in before[("aggregate", "nope")]] == [5, 10, 25, 50, 100]
+    assert costs[0] > costs[1] > costs[2] > costs[4]  # nope's cost falls as |D_N| grows (20 + 100 / n_neg)
+    for agent in ("bc-pref", "nope"):  # one more seed at one value only
+        _write(runs_dir, agent, "ant-velocity", 7, SplitConfig(n_neg=5), cost=500.0 if agent == "nope" else None)
+    after = ablation_curves(load_runs(runs_dir))["neg_size"]
+    assert after[("aggregate", "nope")] == before[("aggregate", "nope")]  # seed 7 is not at every value
+    assert after[("ant-velocity", "nope")][0] != before[("ant-velocity", "nope")][0]
+
+
 def test_a_result_labelled_under_another_return_floor_is_refused(runs_dir):
     path = _write(runs_dir, "dwbc", "point-goal1", 1)
     record = json.loads(path.read_text())

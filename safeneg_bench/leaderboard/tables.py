@@ -213,29 +213,49 @@ def headline(runs: list[Run], reps: int = 1000) -> tuple[Interval, dict[str, str
 
 
 def ablation_curves(runs: list[Run]) -> dict[str, dict[tuple[str, str], list[tuple[float, dict]]]]:
-    """ablation -> (task or "aggregate", agent) -> [(value, {score: interval})], for every
-    ablation with at least two values in the runs. A run belongs to an ablation when its split
-    differs from the default split in that ablation's field only."""
+    """ablation -> (task or "aggregate", agent) -> [(value, {score: interval})]. A run belongs to
+    an ablation when its split differs from the default split in that ablation's field only.
+
+    A curve is drawn only where an agent was run at two or more values: the other agents' default
+    runs are the leaderboard, not an ablation, and BC-Pref is 1 and 0 by construction. The
+    aggregate of an agent uses only the (task, seed) pairs it has at every one of its values, so
+    that each point averages the same tasks and seeds."""
     default = SplitConfig()
     curves = {}
     for name, (field, _) in ABLATIONS.items():
-        members = [r for r in runs if all(getattr(r.split_config, f) == getattr(default, f)
-                                          for f in ("n_neg", "n_union", "union_neg_fraction") if f != field)]
-        if len({getattr(r.split_config, field) for r in members}) < 2:
-            continue
-        groups = defaultdict(list)
-        for run in members:
-            value = getattr(run.split_config, field)
-            groups[(run.task, run.agent, value)].append(run)
-            groups[("aggregate", run.agent, value)].append(run)
-        curve = defaultdict(list)
-        for (task, agent, value), group in sorted(groups.items()):
-            group.sort(key=lambda r: (r.task, r.seed))
-            curve[(task, agent)].append((value, {m: bootstrap_ci([r.values[m] for r in group], statistic(m),
-                                                                 seed=BOOTSTRAP_SEED)
-                                                 for m in ("normalized_return", "normalized_cost")}))
-        curves[name] = dict(curve)
+        by_value: dict[tuple[str, str], dict[float, list[Run]]] = defaultdict(lambda: defaultdict(list))
+        for run in runs:
+            if run.agent != REFERENCE_AGENT and all(
+                    getattr(run.split_config, f) == getattr(default, f)
+                    for f in ("n_neg", "n_union", "union_neg_fraction") if f != field):
+                by_value[(run.task, run.agent)][getattr(run.split_config, field)].append(run)
+        curve = {}
+        for agent in sorted({agent for _, agent in by_value}):
+            per_task = {task: values for (task, a), values in by_value.items() if a == agent and len(values) >= 2}
+            for task, values in per_task.items():
+                curve[(task, agent)] = _ablation_points(values)
+            if not per_task:
+                continue
+            pooled: dict[float, list[Run]] = defaultdict(list)
+            for values in per_task.values():
+                for value, group in values.items():
+                    pooled[value] += group
+            common = set.intersection(*({(r.task, r.seed) for r in group} for group in pooled.values()))
+            if common:
+                curve[("aggregate", agent)] = _ablation_points(
+                    {value: [r for r in group if (r.task, r.seed) in common] for value, group in pooled.items()})
+        if curve:
+            curves[name] = curve
     return curves
+
+
+def _ablation_points(values: dict[float, list[Run]]) -> list[tuple[float, dict]]:
+    points = []
+    for value, group in sorted(values.items()):
+        group = sorted(group, key=lambda r: (r.task, r.seed))
+        points.append((value, {m: bootstrap_ci([r.values[m] for r in group], statistic(m), seed=BOOTSTRAP_SEED)
+                               for m in ("normalized_return", "normalized_cost")}))
+    return points
 
 
 def compute_table(runs: list[Run]) -> dict[tuple[str, str], tuple[int, float]]:
