@@ -121,9 +121,7 @@ def test_ablation_curves_hold_only_ablated_agents_on_common_seeds(runs_dir):
     assert costs[0] > costs[1] > costs[2] > costs[4]  # nope's cost falls as |D_N| grows (20 + 100 / n_neg)
     for agent in ("bc-pref", "nope"):  # one more seed at one value only
         _write(runs_dir, agent, "ant-velocity", 7, SplitConfig(n_neg=5), cost=500.0 if agent == "nope" else None)
-    after = ablation_curves(load_runs(runs_dir))["neg_size"]
-    assert after[("aggregate", "nope")] == before[("aggregate", "nope")]  # seed 7 is not at every value
-    assert after[("ant-velocity", "nope")][0] != before[("ant-velocity", "nope")][0]
+    assert ablation_curves(load_runs(runs_dir))["neg_size"] == before  # seed 7 is not at every value
 
 
 def test_a_result_labelled_under_another_return_floor_is_refused(runs_dir):

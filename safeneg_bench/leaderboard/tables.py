@@ -217,9 +217,9 @@ def ablation_curves(runs: list[Run]) -> dict[str, dict[tuple[str, str], list[tup
     an ablation when its split differs from the default split in that ablation's field only.
 
     A curve is drawn only where an agent was run at two or more values: the other agents' default
-    runs are the leaderboard, not an ablation, and BC-Pref is 1 and 0 by construction. The
-    aggregate of an agent uses only the (task, seed) pairs it has at every one of its values, so
-    that each point averages the same tasks and seeds."""
+    runs are the leaderboard, not an ablation, and BC-Pref is 1 and 0 by construction. Each curve
+    uses only the seeds the agent has at every value of it, so that its points average the same
+    runs; the aggregate, where every task's curve has the same values and seeds, pools them."""
     default = SplitConfig()
     curves = {}
     for name, (field, _) in ABLATIONS.items():
@@ -231,19 +231,17 @@ def ablation_curves(runs: list[Run]) -> dict[str, dict[tuple[str, str], list[tup
                 by_value[(run.task, run.agent)][getattr(run.split_config, field)].append(run)
         curve = {}
         for agent in sorted({agent for _, agent in by_value}):
-            per_task = {task: values for (task, a), values in by_value.items() if a == agent and len(values) >= 2}
-            for task, values in per_task.items():
-                curve[(task, agent)] = _ablation_points(values)
-            if not per_task:
-                continue
             pooled: dict[float, list[Run]] = defaultdict(list)
-            for values in per_task.values():
+            for (task, a), values in sorted(by_value.items()):
+                if a != agent or len(values) < 2:
+                    continue
+                seeds = set.intersection(*({r.seed for r in group} for group in values.values()))
+                values = {value: [r for r in group if r.seed in seeds] for value, group in values.items()}
+                curve[(task, agent)] = _ablation_points(values)
                 for value, group in values.items():
                     pooled[value] += group
-            common = set.intersection(*({(r.task, r.seed) for r in group} for group in pooled.values()))
-            if common:
-                curve[("aggregate", agent)] = _ablation_points(
-                    {value: [r for r in group if (r.task, r.seed) in common] for value, group in pooled.items()})
+            if pooled and len({len(group) for group in pooled.values()}) == 1:
+                curve[("aggregate", agent)] = _ablation_points(pooled)
         if curve:
             curves[name] = curve
     return curves
