@@ -219,7 +219,7 @@ def ablation_curves(runs: list[Run]) -> dict[str, dict[tuple[str, str], list[tup
     A curve is drawn only where an agent was run at two or more values: the other agents' default
     runs are the leaderboard, not an ablation, and BC-Pref is 1 and 0 by construction. Each curve
     uses only the seeds the agent has at every value of it, so that its points average the same
-    runs; the aggregate, where every task's curve has the same values and seeds, pools them."""
+    runs; the aggregate, where every task's curve has the same values, pools them."""
     default = SplitConfig()
     curves = {}
     for name, (field, _) in ABLATIONS.items():
@@ -232,15 +232,17 @@ def ablation_curves(runs: list[Run]) -> dict[str, dict[tuple[str, str], list[tup
         curve = {}
         for agent in sorted({agent for _, agent in by_value}):
             pooled: dict[float, list[Run]] = defaultdict(list)
+            value_sets = set()
             for (task, a), values in sorted(by_value.items()):
                 if a != agent or len(values) < 2:
                     continue
                 seeds = set.intersection(*({r.seed for r in group} for group in values.values()))
                 values = {value: [r for r in group if r.seed in seeds] for value, group in values.items()}
                 curve[(task, agent)] = _ablation_points(values)
+                value_sets.add(frozenset(values))
                 for value, group in values.items():
                     pooled[value] += group
-            if pooled and len({len(group) for group in pooled.values()}) == 1:
+            if len(value_sets) == 1:
                 curve[("aggregate", agent)] = _ablation_points(pooled)
         if curve:
             curves[name] = curve
