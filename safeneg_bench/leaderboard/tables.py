@@ -230,20 +230,20 @@ def ablation_curves(runs: list[Run]) -> dict[str, dict[tuple[str, str], list[tup
                     for f in ("n_neg", "n_union", "union_neg_fraction") if f != field):
                 by_value[(run.task, run.agent)][getattr(run.split_config, field)].append(run)
         curve = {}
-        for agent in sorted({agent for _, agent in by_value}):
-            pooled: dict[float, list[Run]] = defaultdict(list)
-            value_sets = set()
-            for (task, a), values in sorted(by_value.items()):
-                if a != agent or len(values) < 2:
-                    continue
-                seeds = set.intersection(*({r.seed for r in group} for group in values.values()))
-                values = {value: [r for r in group if r.seed in seeds] for value, group in values.items()}
-                curve[(task, agent)] = _ablation_points(values)
-                value_sets.add(frozenset(values))
-                for value, group in values.items():
-                    pooled[value] += group
-            if len(value_sets) == 1:
-                curve[("aggregate", agent)] = _ablation_points(pooled)
+        pooled: dict[str, dict[float, list[Run]]] = defaultdict(lambda: defaultdict(list))
+        value_sets: dict[str, set[frozenset]] = defaultdict(set)
+        for (task, agent), values in sorted(by_value.items()):
+            if len(values) < 2:
+                continue
+            seeds = set.intersection(*({r.seed for r in group} for group in values.values()))
+            values = {value: [r for r in group if r.seed in seeds] for value, group in values.items()}
+            curve[(task, agent)] = _ablation_points(values)
+            value_sets[agent].add(frozenset(values))
+            for value, group in values.items():
+                pooled[agent][value] += group
+        for agent, sets in value_sets.items():
+            if len(sets) == 1:
+                curve[("aggregate", agent)] = _ablation_points(pooled[agent])
         if curve:
             curves[name] = curve
     return curves
