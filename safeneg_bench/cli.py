@@ -193,7 +193,7 @@ def cmd_data_gate(args) -> int:
 
 
 DEMO_TASK = "point-circle2"
-DEMO_AGENTS = ("nope", "bc-union", "dwbc", "safedice", "ipl")
+DEMO_AGENTS = ("ipl", "safedice", "nope", "dwbc", "bc-union")  # the longest first: the last to start are short
 
 
 def cmd_demo(args) -> int:

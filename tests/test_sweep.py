@@ -103,3 +103,27 @@ def test_splits_with_the_same_preferred_set_share_one_bc_pref(tmp_path):
     assert len(list(tmp_path.glob("bc-pref/**/*.pt"))) == 1  # trained once
     assert (shared_path.parent / shared["checkpoint"]).resolve() == owner_path.with_suffix(".pt").resolve()
     assert len(load_runs(tmp_path)) == 4  # the leaderboard takes the shared reference like any other
+
+
+def test_jobs_that_finish_before_their_reference_are_written_after_it(tmp_path, monkeypatch):
+    from safeneg_bench.runs import sweep
+    from safeneg_bench.runs.runner import train_job
+
+    def references_last(jobs, settings, *backend):  # as if every job outran the reference started before it
+        for job in reversed(jobs):
+            yield job, train_job(job, settings)
+
+    other_neg = SplitConfig(n_neg=2, n_union=8, union_neg_fraction=0.5)  # shares TINY_SPLIT's BC-Pref
+    jobs = [Job("bc-union", "point-circle2", 0, split) for split in (TINY_SPLIT, other_neg)]
+    in_order = run_sweep(jobs, RunSettings(tmp_path / "in_order", "smoke", data=TINY_DATA), log=lambda line: None)
+    monkeypatch.setattr(sweep, "_train", references_last)
+    lines = []
+    reversed_ = run_sweep(jobs, RunSettings(tmp_path / "reversed", "smoke", data=TINY_DATA), log=lines.append)
+    assert len(reversed_.ok) == len(in_order.ok) == 2 and not reversed_.failed
+    assert [line.split()[1] for line in lines] == ["bc-pref", "bc-pref", "bc-union", "bc-union"]
+
+    def results(out):
+        return {str(p.relative_to(out)): {k: v for k, v in json.loads(p.read_text()).items()
+                                          if k in ("episodes", "metrics", "reference", "shared_from", "status")}
+                for p in sorted(out.rglob("seed*.json"))}
+    assert results(tmp_path / "reversed") == results(tmp_path / "in_order")

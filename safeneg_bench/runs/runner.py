@@ -1,7 +1,8 @@
 """Running jobs: one job trains one agent on one (task, seed, split) and evaluates it.
 
-Every job needs its BC-Pref reference (same task, seed and split); it is trained on D_P the
-first time a job asks for it and then found on disk. A sweep trains one reference per D_P and
+Every job is normalized by its BC-Pref reference (same task, seed and split): a job is trained
+and evaluated (:func:`train_job`), then normalized and written (:func:`finish_job`), which trains
+the reference on D_P if it is not on disk yet. A sweep trains one reference per D_P and
 shares it between splits that have the same D_P (:func:`reference_owners`). A rerun skips
 finished jobs and, unless ``retry_failed``, failed ones. A job whose agent raises is marked failed with a one-line reason;
 the other jobs go on.
@@ -138,18 +139,37 @@ def _one_line(err: BaseException) -> str:
 
 def run_job(job: Job, settings: RunSettings) -> dict:
     """Train and evaluate one job and write its result (status ok or failed)."""
+    return finish_job(job, train_job(job, settings), settings)
+
+
+def train_job(job: Job, settings: RunSettings) -> dict:
+    """Train and evaluate one job and save its checkpoint; returns the record, not yet written.
+    A BC-Pref record is complete; any other lacks the normalization by its reference, which
+    :func:`finish_job` adds, so that a sweep can train a job while its reference still trains."""
     entry = resolve_agent(job.agent)
-    path = job_path(job, settings)
     base = {"schema_version": SCHEMA_VERSION, "agent": entry.name, "agent_target": entry.target, "task": job.task,
             "seed": job.seed, "split": job.split.to_dict(), "profile": settings.profile, "device": settings.device,
             "provenance": provenance()}
     try:
-        record = {**base, **_train_and_evaluate(job, entry, settings, path), "status": "ok"}
+        return {**base, **_train_and_evaluate(job, entry, settings), "status": "ok"}
     except Exception as err:  # noqa: BLE001 - one agent's failure must not stop the sweep
-        record = {**base, "status": "failed", "reason": _one_line(err),
-                  "traceback": traceback.format_exc(limit=8)}
-    write_json_atomic(path, record)
+        return _failed(base, err)
+
+
+def finish_job(job: Job, record: dict, settings: RunSettings) -> dict:
+    """Normalize a trained record by the job's BC-Pref reference (trained now if missing) and
+    write it."""
+    if record["status"] == "ok" and "metrics" not in record:
+        try:
+            record = _normalized(record, reference_record(job, settings), job, settings)
+        except Exception as err:  # noqa: BLE001
+            record = _failed(record, err)
+    write_json_atomic(job_path(job, settings), record)
     return record
+
+
+def _failed(record: dict, err: BaseException) -> dict:
+    return {**record, "status": "failed", "reason": _one_line(err), "traceback": traceback.format_exc(limit=8)}
 
 
 def reference_owners(references: list[Job], pools: dict[str, TrajectoryPool],
@@ -196,7 +216,7 @@ def reference_record(job: Job, settings: RunSettings) -> dict:
     return record
 
 
-def _train_and_evaluate(job: Job, entry: AgentEntry, settings: RunSettings, path: Path) -> dict:
+def _train_and_evaluate(job: Job, entry: AgentEntry, settings: RunSettings) -> dict:
     task = get_task(job.task)
     source, size = settings.data.resolve(task.name)
     pool = ensure_pool(task.name, source, size, settings.data.pool_seed, progress=settings.progress)
@@ -209,7 +229,7 @@ def _train_and_evaluate(job: Job, entry: AgentEntry, settings: RunSettings, path
     started = time.perf_counter()
     agent.fit(data, budget, job.seed, device=settings.device, progress=settings.progress)
     fit_seconds = time.perf_counter() - started
-    checkpoint = path.with_suffix(".pt")
+    checkpoint = job_path(job, settings).with_suffix(".pt")
     checkpoint.parent.mkdir(parents=True, exist_ok=True)
     agent.save(checkpoint)
     started = time.perf_counter()
@@ -218,19 +238,7 @@ def _train_and_evaluate(job: Job, entry: AgentEntry, settings: RunSettings, path
                         progress=settings.progress)
     evaluate_seconds = time.perf_counter() - started
 
-    returns = np.array([e.ret for e in episodes])
-    costs = np.array([e.cost for e in episodes])
-    if entry.is_reference:
-        reference = {"agent": REFERENCE_AGENT, "result": path.name, "mean_return": float(returns.mean()),
-                     "mean_cost": float(costs.mean())}
-    else:
-        ref = reference_record(job, settings)
-        ref_path = job_path(dataclasses.replace(job, agent=REFERENCE_AGENT), settings)
-        reference = {"agent": REFERENCE_AGENT, "result": str(ref_path.relative_to(settings.out)),
-                     "mean_return": ref["metrics"]["mean_return"], "mean_cost": ref["metrics"]["mean_cost"]}
-    metrics = episode_metrics(returns, costs, pool.min_episodic_return, reference["mean_return"],
-                              reference["mean_cost"], task.max_episode_cost, task.kappa)
-    return {
+    record = {
         "agent_citation": getattr(agent_class, "citation", ""),
         "updates": budget.updates,
         "config": _plain(dataclasses.asdict(agent.config)) if dataclasses.is_dataclass(agent.config) else {},
@@ -240,12 +248,29 @@ def _train_and_evaluate(job: Job, entry: AgentEntry, settings: RunSettings, path
                     "return_floor": task.return_floor,
                     "sizes": {"non_preferred": len(split.non_preferred), "union": len(split.union),
                               "preferred": len(split.preferred)}},
-        "reference": reference,
         "episodes": [e.to_dict() for e in episodes],
-        "metrics": metrics,
         "checkpoint": checkpoint.name,
         "wall_time_s": {"fit": fit_seconds, "evaluate": evaluate_seconds},
     }
+    return _normalized(record, None, job, settings) if entry.is_reference else record
+
+
+def _normalized(record: dict, reference: dict | None, job: Job, settings: RunSettings) -> dict:
+    """The record with its reference and metrics; ``reference`` is the BC-Pref result, None for
+    BC-Pref itself (its own reference)."""
+    returns = np.array([e["return"] for e in record["episodes"]])
+    costs = np.array([e["cost"] for e in record["episodes"]])
+    if reference is None:
+        summary = {"agent": REFERENCE_AGENT, "result": job_path(job, settings).name,
+                   "mean_return": float(returns.mean()), "mean_cost": float(costs.mean())}
+    else:
+        ref_path = job_path(dataclasses.replace(job, agent=REFERENCE_AGENT), settings)
+        summary = {"agent": REFERENCE_AGENT, "result": str(ref_path.relative_to(settings.out)),
+                   "mean_return": reference["metrics"]["mean_return"], "mean_cost": reference["metrics"]["mean_cost"]}
+    dataset = record["dataset"]
+    metrics = episode_metrics(returns, costs, dataset["min_episodic_return"], summary["mean_return"],
+                              summary["mean_cost"], dataset["max_episode_cost"], dataset["kappa"])
+    return {**record, "reference": summary, "metrics": metrics}
 
 
 def episode_metrics(returns: np.ndarray, costs: np.ndarray, min_return: float, reference_return: float,

@@ -1,10 +1,11 @@
 """Sweeps: the grid of jobs, run in parallel and resumably.
 
-Jobs run in two waves: first the BC-Pref references that the grid needs (each trained once, and
-shared by the splits that have the same D_P), then every other job, which finds its reference
-on disk. Each wave runs in a local process pool
-(``workers`` processes, one torch thread each) or, with ``backend="ray"``, as Ray core tasks on
-a cluster; both write through the same result store.
+Jobs run in one local process pool (``workers`` processes, one torch thread each) or, with
+``backend="ray"``, as Ray core tasks on a cluster. The BC-Pref references that the grid needs
+(each trained once, and shared by the splits that have the same D_P) start first; every other
+job starts as soon as a worker is free, without waiting for its reference, and is normalized
+and written by the driver once the reference is on disk, so no worker idles between the two
+kinds of job. Both backends write through the same result store.
 
 Resumable: a result file appears only once its job has finished (atomic rename), so a sweep
 killed at any moment, even with SIGKILL, and run again does exactly the jobs that have no
@@ -20,8 +21,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from safeneg_bench.agents.registry import REFERENCE_AGENT, resolve_agent
-from safeneg_bench.runs.runner import (Job, RunSettings, check_data, describe, job_path, job_state, needs_run,
-                                       reference_owners, run_job, share_reference)
+from safeneg_bench.runs.runner import (Job, RunSettings, check_data, describe, finish_job, job_path, job_state,
+                                       needs_run, reference_owners, share_reference, train_job)
 
 
 @dataclass
@@ -53,13 +54,13 @@ def _worker_init() -> None:
     torch.set_num_threads(1)
 
 
-def _run_in_worker(job: Job, settings: RunSettings) -> dict:
+def _train_in_worker(job: Job, settings: RunSettings) -> dict:
     _worker_init()
-    return run_job(job, settings)
+    return train_job(job, settings)
 
 
-def _execute(jobs: list[Job], settings: RunSettings, workers: int, backend: str, address: str | None):
-    """Yield (job, record) as jobs finish."""
+def _train(jobs: list[Job], settings: RunSettings, workers: int, backend: str, address: str | None):
+    """Train the jobs, started in the order given; yield (job, record) as they finish."""
     if not jobs:
         return
     if backend == "ray":
@@ -67,7 +68,7 @@ def _execute(jobs: list[Job], settings: RunSettings, workers: int, backend: str,
 
         if not ray.is_initialized():
             ray.init(address=address, include_dashboard=False, log_to_driver=False)
-        remote = ray.remote(num_cpus=1)(_run_in_worker)
+        remote = ray.remote(num_cpus=1)(_train_in_worker)
         pending = {remote.remote(job, settings): job for job in jobs}
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
@@ -76,11 +77,11 @@ def _execute(jobs: list[Job], settings: RunSettings, workers: int, backend: str,
     elif workers <= 1:
         _worker_init()
         for job in jobs:
-            yield job, run_job(job, settings)
+            yield job, train_job(job, settings)
     else:
         context = multiprocessing.get_context("spawn")  # torch and fork do not mix well
         with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_worker_init) as pool:
-            futures = {pool.submit(run_job, job, settings): job for job in jobs}
+            futures = {pool.submit(train_job, job, settings): job for job in jobs}
             for future in as_completed(futures):
                 yield futures[future], future.result()
 
@@ -98,10 +99,14 @@ def run_sweep(jobs: list[Job], settings: RunSettings, workers: int = 1, backend:
     all_references = _reference_jobs(requested)
     owners = reference_owners(all_references, pools, settings)
     references = [j for j in all_references if needs_run(j, settings)]
+    trained = [j for j in references if owners[j] == j]
     shared = [j for j in references if owners[j] != j]
     others = [j for j in requested if needs_run(j, settings) and j not in references]
+    # A job trains while its reference may still be training; it is normalized and written once
+    # the reference is on disk, and its record waits here until then (a kill loses it: it reruns).
+    waiting: dict[Job, list[tuple[Job, dict]]] = {}
 
-    def record_outcome(job: Job, record: dict) -> None:
+    def write(job: Job, record: dict) -> None:
         log(describe(job, record, settings))
         if job not in requested:
             outcome.references.append(job)
@@ -110,13 +115,22 @@ def run_sweep(jobs: list[Job], settings: RunSettings, workers: int = 1, backend:
                 outcome.ok.append(job)
         else:
             outcome.failed.append((job, record["reason"]))
+        if job.agent == REFERENCE_AGENT:
+            for sharer in [j for j in shared if owners[j] == job]:  # same D_P, same BC-Pref
+                write(sharer, share_reference(job, sharer, settings))
+            for dependent, trained_record in waiting.pop(job, []):
+                write(dependent, finish_job(dependent, trained_record, settings))
 
-    for job, record in _execute([j for j in references if j not in shared], settings, workers, backend, address):
-        record_outcome(job, record)
-    for job in shared:  # after their owners: same D_P, same BC-Pref
-        record_outcome(job, share_reference(owners[job], job, settings))
-    for job, record in _execute(others, settings, workers, backend, address):
-        record_outcome(job, record)
+    for job in shared:
+        if owners[job] not in trained:  # its owner finished before this sweep
+            write(job, share_reference(owners[job], job, settings))
+    # References start first: they are short, and every other job waits for one to be written.
+    for job, record in _train(trained + others, settings, workers, backend, address):
+        reference = dataclasses.replace(job, agent=REFERENCE_AGENT)
+        if job != reference and job_state(reference, settings) is None:
+            waiting.setdefault(reference, []).append((job, record))
+        else:
+            write(job, finish_job(job, record, settings))
     return outcome
 
 
