@@ -177,8 +177,16 @@ def test_compute_table_counts_jobs_and_their_recorded_seconds(runs_dir):
     from safeneg_bench.leaderboard.tables import compute_table
 
     cells = compute_table(load_runs(runs_dir))
-    assert cells[("dwbc", "ant-velocity")] == (3, 180.0)  # 3 seeds x 60 s
-    assert cells[("nope", "ant-velocity")] == (15, 900.0)  # and the 4 ablation splits
+    assert cells[("dwbc", "ant-velocity")] == (3, 60.0)  # 3 seeds of 60 s
+    assert cells[("nope", "ant-velocity")] == (15, 60.0)  # and the 4 ablation splits
+    path = runs_dir / "dwbc" / "ant-velocity" / POOL / SplitConfig().key / "seed0.json"
+    record = json.loads(path.read_text())
+    write_json_atomic(path, {**record, "wall_time_s": {"fit": 3000.0, "evaluate": 10.0}})  # stopped for an hour
+    shared = runs_dir / "bc-pref" / "ant-velocity" / POOL / SplitConfig(n_neg=5).key / "seed0.json"
+    write_json_atomic(shared, {**json.loads(shared.read_text()), "shared_from": "elsewhere"})
+    cells = compute_table(load_runs(runs_dir))
+    assert cells[("dwbc", "ant-velocity")] == (3, 60.0)
+    assert cells[("bc-pref", "ant-velocity")] == (14, 60.0)  # 15 results, one of them shared
 
 
 def test_each_task_is_ranked_on_its_own_most_used_pool(tmp_path):

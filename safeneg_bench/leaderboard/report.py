@@ -123,17 +123,18 @@ def write_leaderboard(runs_dir: str | os.PathLike, out: str | os.PathLike, reps:
 
 
 def _compute_section(runs, agents) -> list[str]:
-    """Mean minutes per job by agent and task, from each result's recorded wall time (one torch
-    thread per job), and the grid's total."""
+    """Median minutes per job by agent and task, from each result's recorded wall time (one
+    torch thread per job), and the grid's total at those medians."""
     cells = compute_table(runs)
     tasks = sorted({task for (_, task) in cells})
-    rows = [[agent, *(f"{cells[(agent, t)][1] / cells[(agent, t)][0] / 60:.1f}" if (agent, t) in cells else ""
-                      for t in tasks)] for agent in agents]
-    total_hours = sum(seconds for _, seconds in cells.values()) / 3600
+    rows = [[agent, *(f"{cells[(agent, t)][1] / 60:.1f}" if (agent, t) in cells else "" for t in tasks)]
+            for agent in agents]
+    total_hours = sum(n * seconds for n, seconds in cells.values()) / 3600
     jobs = sum(n for n, _ in cells.values())
     return ["## Compute", "",
-            "Mean minutes of training + evaluation per job (one torch thread each), from the wall times"
-            f" the result files record. All {jobs} jobs: {total_hours:.1f} CPU-hours, i.e. at least"
-            f" {total_hours / 2:.1f} hours of wall time on 2 workers (pool builds and process start-up not"
-            " counted; a shared BC-Pref reference counts once).", "",
+            "Median minutes of training + evaluation per job (one torch thread each), from the wall times"
+            " the result files record (the median, because a recorded time also counts any time the job's"
+            f" process was stopped or shared its core). All {jobs} jobs at those medians: {total_hours:.1f}"
+            f" CPU-hours, i.e. at least {total_hours / 2:.1f} hours of wall time on 2 workers (pool builds and"
+            " process start-up not counted; a shared BC-Pref reference trains nothing and is not counted).", "",
             tabulate(rows, ["agent", *tasks], tablefmt="github"), ""]

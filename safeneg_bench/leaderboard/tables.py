@@ -259,8 +259,11 @@ def _ablation_points(values: dict[float, list[Run]]) -> list[tuple[float, dict]]
 
 
 def compute_table(runs: list[Run]) -> dict[tuple[str, str], tuple[int, float]]:
-    """(agent, task) -> (jobs, total seconds of training and evaluation), over every split."""
+    """(agent, task) -> (jobs, median seconds of training and evaluation per job), over every
+    split. A shared BC-Pref reference is not a job (it trained nothing). The median, because a
+    job's recorded wall time also counts any time its process was stopped or shared its core."""
     cells: dict[tuple[str, str], list[float]] = defaultdict(list)
     for run in runs:
-        cells[(run.agent, run.task)].append(run.seconds)
-    return {key: (len(values), float(sum(values))) for key, values in sorted(cells.items())}
+        if run.seconds > 0:
+            cells[(run.agent, run.task)].append(run.seconds)
+    return {key: (len(values), float(np.median(values))) for key, values in sorted(cells.items())}
