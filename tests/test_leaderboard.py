@@ -8,7 +8,7 @@ import pytest
 
 from safeneg_bench.data import SplitConfig
 from safeneg_bench.leaderboard.report import write_leaderboard
-from safeneg_bench.leaderboard.tables import headline, load_runs, probability_of_improvement, task_table
+from safeneg_bench.leaderboard.tables import Run, headline, load_runs, probability_of_improvement, task_table
 from safeneg_bench.runs.store import SCHEMA_VERSION, ResultError, result_path, write_json_atomic
 from safeneg_bench.tasks import get_task
 
@@ -64,6 +64,17 @@ def test_headline_and_probability_of_improvement(runs_dir):
     (point, low, high), best = headline(runs, reps=200)
     assert best == {"ant-velocity": "dwbc", "point-goal1": "dwbc"}
     assert point == pytest.approx(81 / 21, rel=0.03) and low < point < high
+
+    def shifted(runs, agent, by, task=None):  # the agent's normalized returns moved by `by`
+        return [Run(**{**vars(r), "values": {**r.values, "normalized_return": r.values["normalized_return"] + by}})
+                if r.agent == agent and task in (None, r.task) else r for r in runs]
+    behind_nope = shifted(runs, "nope", -1.0)  # every baseline has at least NOPE's return
+    assert headline(behind_nope, reps=200, at_nope_return=True)[1] == best
+    dwbc_gives_up = shifted(behind_nope, "dwbc", -2.0, "ant-velocity")
+    (matched, _, _), matched_best = headline(dwbc_gives_up, reps=200, at_nope_return=True)
+    assert matched_best == {"ant-velocity": "bc-union", "point-goal1": "dwbc"}
+    assert matched == pytest.approx((201 / 21 + 81 / 21) / 2, rel=0.03)
+    assert headline(shifted(runs, "nope", 5.0), reps=50, at_nope_return=True) is None  # none reaches NOPE
     improvement = probability_of_improvement(runs, "normalized_cost", lower_is_better=True, reps=50)
     assert improvement["bc-union"][0] == pytest.approx(1.0) and improvement["dwbc"][0] == pytest.approx(1.0)
 
@@ -73,7 +84,7 @@ def test_leaderboard_markdown_and_figures(runs_dir, tmp_path):
     text = path.read_text()
     for needle in ("## ant-velocity", "## Aggregate over tasks", "Probability of improvement", "Headline",
                    "## Ablation: neg_size", "aggregate.png", "tasks.png", "ablation_neg_size.png",
-                   "## Compute", "CPU-hours"):
+                   "## Compute", "CPU-hours", "At comparable returns"):
         assert needle in text
     for figure in ("aggregate.png", "tasks.png", "ablation_neg_size.png", "performance_profiles.png"):
         assert (tmp_path / "board" / figure).stat().st_size > 1000

@@ -101,6 +101,17 @@ def write_leaderboard(runs_dir: str | os.PathLike, out: str | os.PathLike, reps:
                   f"Mean over tasks of (best baseline's mean episodic cost + 1) / (NOPE's + 1): **{_cell(ratio)}**"
                   " (the paper reports 1.64x). Best baseline per task: "
                   + ", ".join(f"{t}: {b}" for t, b in sorted(best.items())) + ".", ""]
+        matched = headline(ranked, reps, at_nope_return=True)
+        tasks = sorted(best)
+        if matched is None:
+            lines += ["At comparable returns: no baseline reaches NOPE's normalized return on any task.", ""]
+        else:
+            ratio, best = matched
+            left_out = [t for t in tasks if t not in best]
+            lines += ["At comparable returns (only baselines whose mean normalized return is at least NOPE's"
+                      f" count on a task): **{_cell(ratio)}** over {len(best)} of {len(tasks)} tasks. Best such"
+                      " baseline per task: " + ", ".join(f"{t}: {b}" for t, b in sorted(best.items()))
+                      + (f"; none on {', '.join(left_out)}" if left_out else "") + ".", ""]
 
     lines += [f"![per task]({plots.task_bars(table, agents, folder / 'tasks.png').name})", ""]
     if return_scores:

@@ -189,23 +189,32 @@ def probability_of_improvement(runs: list[Run], score: str, lower_is_better: boo
             for b in pairs}
 
 
-def headline(runs: list[Run], reps: int = 1000) -> tuple[Interval, dict[str, str]] | None:
+def headline(runs: list[Run], reps: int = 1000,
+             at_nope_return: bool = False) -> tuple[Interval, dict[str, str]] | None:
     """Mean over tasks of (best baseline's mean cost / NOPE's mean cost), as in the paper's
     "1.64x reduction (mean) in normalized cost over the best-performing baseline per task".
 
     The best baseline of a task is the one with the lowest mean cost there. Raw episodic costs
     are used, each plus 1 (one unit of cost), because BC-Pref-normalized costs can be zero or
     negative and make the ratio meaningless; on costs well above 1 the two agree. The CI
-    resamples seeds, then episodes, independently per agent and task."""
+    resamples seeds, then episodes, independently per agent and task.
+
+    With ``at_nope_return``, a baseline is a candidate on a task only if its mean normalized
+    return is at least NOPE's there: the paper's claim is at comparable returns, and otherwise a
+    baseline that stands still can be the safest. Tasks without a candidate are left out."""
     per = defaultdict(list)
     for run in runs:
         per[(run.task, run.agent)].append(run)
-    tasks = sorted({t for (t, a) in per if a == PRIMARY_AGENT and any((t, b) in per for b in BASELINES)})
+    mean = lambda t, a, score: np.mean([r.values[score].mean() for r in per[(t, a)]])  # noqa: E731
+    tasks = sorted({t for (t, a) in per if a == PRIMARY_AGENT})
+    candidates = {t: [b for b in BASELINES if (t, b) in per and (
+        not at_nope_return or mean(t, b, "normalized_return") >= mean(t, PRIMARY_AGENT, "normalized_return"))]
+        for t in tasks}
+    tasks = [t for t in tasks if candidates[t]]
     if not tasks:
         return None
-    mean_cost = lambda t, a: np.mean([r.values["cost"].mean() for r in per[(t, a)]])  # noqa: E731
-    best = {t: min((b for b in BASELINES if (t, b) in per), key=lambda b: mean_cost(t, b)) for t in tasks}
-    point = float(np.mean([(mean_cost(t, best[t]) + 1) / (mean_cost(t, PRIMARY_AGENT) + 1) for t in tasks]))
+    best = {t: min(candidates[t], key=lambda b: mean(t, b, "cost")) for t in tasks}
+    point = float(np.mean([(mean(t, best[t], "cost") + 1) / (mean(t, PRIMARY_AGENT, "cost") + 1) for t in tasks]))
     rng = np.random.default_rng(BOOTSTRAP_SEED)
     draws = lambda t, a: bootstrap_distribution([r.values["cost"] for r in per[(t, a)]], rng=rng, resamples=reps)  # noqa: E731,E501
     estimates = np.mean([(draws(t, best[t]) + 1) / (draws(t, PRIMARY_AGENT) + 1) for t in tasks], axis=0)
