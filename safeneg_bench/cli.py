@@ -300,7 +300,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="demo-output")
     demo.add_argument("--device", choices=["cpu", "cuda"], default=None)
     demo.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    demo.add_argument("--seeds", type=int, default=1, help="number of seeds (default 1: about 14 minutes on 2 cores)")
+    demo.add_argument("--seeds", type=int, default=1, help="number of seeds (default 1: about 11 minutes on 2 cores)")
     demo.add_argument("--profile", choices=["smoke", "quick", "paper"], default="quick")
     demo.set_defaults(func=cmd_demo)
     return parser
