@@ -124,7 +124,7 @@ def run_sweep(jobs: list[Job], settings: RunSettings, workers: int = 1, backend:
     for job in shared:
         if owners[job] not in trained:  # its owner finished before this sweep
             write(job, share_reference(owners[job], job, settings))
-    # References start first: they are short, and every other job waits for one to be written.
+    # References start first: they are short, and every other result waits for one.
     for job, record in _train(trained + others, settings, workers, backend, address):
         reference = dataclasses.replace(job, agent=REFERENCE_AGENT)
         if job != reference and job_state(reference, settings) is None:
