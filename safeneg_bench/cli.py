@@ -78,7 +78,7 @@ def cmd_run(args) -> int:
     started = time.perf_counter()
     outcome = run_sweep(jobs, settings, workers=args.workers, backend=args.backend, address=args.address)
     print(f"{len(outcome.ok)} done, {len(outcome.failed)} failed, {len(outcome.skipped)} already there"
-          f" ({len(outcome.references)} BC-Pref references trained; {time.perf_counter() - started:.0f} s);"
+          f" ({len(outcome.references)} BC-Pref references trained or shared; {time.perf_counter() - started:.0f} s);"
           f" results under {args.out}")
     failures = failed_jobs(jobs, settings)
     if failures:
