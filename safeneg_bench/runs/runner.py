@@ -143,9 +143,9 @@ def run_job(job: Job, settings: RunSettings) -> dict:
 
 
 def train_job(job: Job, settings: RunSettings) -> dict:
-    """Train and evaluate one job and save its checkpoint; returns the record, not yet written.
-    A BC-Pref record is complete; any other lacks the normalization by its reference, which
-    :func:`finish_job` adds, so that a sweep can train a job while its reference still trains."""
+    """Train and evaluate one job and save its checkpoint; returns the record, not yet written
+    and not yet normalized (:func:`finish_job` does both), so that a sweep can train a job while
+    its reference still trains."""
     entry = resolve_agent(job.agent)
     base = {"schema_version": SCHEMA_VERSION, "agent": entry.name, "agent_target": entry.target, "task": job.task,
             "seed": job.seed, "split": job.split.to_dict(), "profile": settings.profile, "device": settings.device,
@@ -157,11 +157,12 @@ def train_job(job: Job, settings: RunSettings) -> dict:
 
 
 def finish_job(job: Job, record: dict, settings: RunSettings) -> dict:
-    """Normalize a trained record by the job's BC-Pref reference (trained now if missing) and
-    write it."""
-    if record["status"] == "ok" and "metrics" not in record:
+    """Normalize a trained record by the job's BC-Pref reference (trained now if missing; a
+    BC-Pref job is its own) and write it."""
+    if record["status"] == "ok":
         try:
-            record = _normalized(record, reference_record(job, settings), job, settings)
+            reference = None if resolve_agent(job.agent).is_reference else reference_record(job, settings)
+            record = _normalized(record, reference, job, settings)
         except Exception as err:  # noqa: BLE001
             record = _failed(record, err)
     write_json_atomic(job_path(job, settings), record)
@@ -238,7 +239,7 @@ def _train_and_evaluate(job: Job, entry: AgentEntry, settings: RunSettings) -> d
                         progress=settings.progress)
     evaluate_seconds = time.perf_counter() - started
 
-    record = {
+    return {
         "agent_citation": getattr(agent_class, "citation", ""),
         "updates": budget.updates,
         "config": _plain(dataclasses.asdict(agent.config)) if dataclasses.is_dataclass(agent.config) else {},
@@ -252,7 +253,6 @@ def _train_and_evaluate(job: Job, entry: AgentEntry, settings: RunSettings) -> d
         "checkpoint": checkpoint.name,
         "wall_time_s": {"fit": fit_seconds, "evaluate": evaluate_seconds},
     }
-    return _normalized(record, None, job, settings) if entry.is_reference else record
 
 
 def _normalized(record: dict, reference: dict | None, job: Job, settings: RunSettings) -> dict:
