@@ -7,16 +7,29 @@ One training loop (Fig. 3) couples two learners:
    (Section IV-A). Every union segment is preferred over every non-preferred segment
    (``safeneg_bench.agents.preference``); the implicit reward of a step is
 
-       r(s, a) = Q(s, a) - gamma * (1 - terminal) * [Q_hat(s', a') - alpha * log pi(a'|s')]
+       r(s, a) = Q(s, a) - gamma * (1 - terminal) * clip(Q_hat(s', a') - alpha * log pi(a'|s'), +-B)
 
-   with a' ~ pi(.|s') drawn from the flow policy (eqs. 4, 12, 13) and Q_hat a Polyak-averaged
-   target copy of Q. Q minimizes the Bradley-Terry loss on segment sums of r (eqs. 1, 5) plus
-   lambda * E[r^2] (eq. 6).
+   with a' ~ pi(.|s') drawn from the flow policy and clamped to the action bounds (eqs. 4, 12,
+   13), Q_hat a Polyak-averaged target copy of Q and B = 1 / (lambda (1 - gamma)) (see
+   :func:`soft_target_bound`). Q minimizes the Bradley-Terry loss on segment sums of r (eqs. 1,
+   5) plus lambda * E[r^2] (eq. 6).
 2. A flow-matching policy v_theta(a_t, s, t) (Section III-C) trained with the conditional
    flow-matching loss on the optimal-transport path
    a_t = (1 - (1 - sigma_min) t) a_0 + t a_1, u_t = a_1 - (1 - sigma_min) a_0, averaged over the
-   valid steps of each segment and weighted per segment (eq. 9) by w = softmax(beta * R) over the
-   batch (eq. 8), where R_i = sum_h gamma^h Q(s_ih, a_ih) is the segment energy (eq. 7).
+   valid steps of each segment and weighted per segment (eq. 9) by w = softmax(beta * E) over the
+   batch, where E depends on ``weighting``:
+
+   - ``"batch"``: E_i = R_i = sum_h gamma^h Q(s_ih, a_ih), eqs. 7-8 exactly as printed;
+   - ``"advantage"`` (the default): E_i = sum_h gamma^h [Q(s_ih, a_ih) - V(s_ih)], with V an
+     in-sample value network fitted by expectile regression to Q at the data's actions
+     (expectile 0.5: V(s) ~ E_{a~mu(.|s)} Q(s, a)). This is eq. 3's per-state normalization
+     e^{beta Q(s,a)} / E_{a~mu}[e^{beta Q(s,a)}] ~ e^{beta (Q(s,a) - V(s))}, carried to segments:
+     it compares actions within a state instead of states within a batch. With
+     ``standardize`` the energies are divided by their batch standard deviation, so beta is in
+     units of the batch's spread of advantages and does not drift with the scale of Q;
+   - ``"uniform"``: w_i = 1/B (flow behaviour cloning, NOPE's own ablation).
+
+   ``weight_clip`` caps each weight at weight_clip / B before renormalizing.
 
 log pi(a'|s') integrates the divergence of the field along the ODE (eq. 10); the divergence is
 the Skilling-Hutchinson estimate eps^T (dv/da) eps with eps ~ N(0, I) (eq. 11). Here the
@@ -25,16 +38,25 @@ forward pass (forward mode), instead of the reverse-mode pass the paper mentions
 estimator, without building a backward graph (the target is not differentiated).
 
 Warm-up (Fig. 3): during the first ``warmup_fraction`` of the updates (the paper: 1e4 of 1e6)
-Q is not updated and the weights are uniform, w_i = 1/B, i.e. pure flow behaviour cloning on
-D_U; afterwards every update does one Q step, one Polyak step and one weighted flow step.
+Q (and V) are not updated and the weights are uniform, w_i = 1/B, i.e. pure flow behaviour
+cloning on D_U; afterwards every update does one Q step, one Polyak step, one V step (advantage
+weighting) and one weighted flow step.
 
-Acting: the ODE da/dt = v_theta(a, s, t) is integrated from t = 0 to 1 with ``ode_steps``
-Euler steps starting from a_0 = 0, the mean (and mode) of the Gaussian source. That makes act()
-a pure function of the observation, independent of the batch it arrives in and of any
-generator state, the flow-policy counterpart of acting with a Gaussian policy's mean.
-Training keeps sampling a_0 ~ N(0, I).
+Acting: the ODE da/dt = v_theta(a, s, t) is integrated from t = 0 to 1 with ``ode_steps`` Euler
+steps from a_0 ~ N(0, I), the source the flow was trained from (starting at a_0 = 0, a point the
+training never transports on its own, gives a different and worse policy). The noise of each
+row is drawn from a counter-based generator keyed by a hash of the row's float32 bytes and the
+training seed (:func:`observation_normals`), so act() stays a pure function of each observation
+row, independent of the batch it arrives in, and runs reproduce. With ``act_samples = K > 1``
+each row draws K such starts and keeps the end point with the highest Q (best-of-K).
 
-Choices the paper leaves open (see docs/agents/nope.md for the reasoning):
+Training diagnostics: fit() returns a list of dicts (``log_points`` of them, evenly spread, the
+last update included) with the critic's spread ``q_std``, the implied reward's
+``implied_reward_mean`` / ``implied_reward_std``, the weights' effective sample size ``ess``
+(1 / sum w_i^2, computed every update, averaged since the previous log point), the losses and a
+few more; they are computed at the log points only.
+
+Choices the paper leaves open (see docs/agents/nope.md for the reasoning and the measurements):
 - actions are mapped to [-1, 1] by the action bounds before the flow and the critic see them,
   and act() clips the ODE's end point into the bounds; log pi is a density in that normalized
   space (a constant offset from the environment's action space, zero here since every task's
@@ -48,6 +70,7 @@ Choices the paper leaves open (see docs/agents/nope.md for the reasoning):
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -61,27 +84,38 @@ from safeneg_bench.agents.preference import (SegmentBatch, bradley_terry_loss, m
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.data.views import AgentData
 
+WEIGHTINGS = ("batch", "advantage", "uniform")
+
 
 @dataclass
 class NOPEConfig:
     # Named by the paper.
     horizon: int = 10  # H, segment length of the preferences and the energies (eq. 7; "default = 10")
     warmup_fraction: float = 0.01  # pure-BC warm-up (Fig. 3: 1e4 of 1e6 updates)
-    beta: float = 0.05  # energy temperature of the softmax weights (eq. 8; Fig. 3 calls it alpha_E)
+    beta: float = 1.0  # energy temperature of the softmax weights (eq. 8; Fig. 3 calls it alpha_E)
     alpha: float = 0.01  # entropy weight in the soft target (eqs. 4, 12, 13)
     reward_l2: float = 0.5  # lambda, L2 weight on the implicit reward (eq. 6); IPL's gym value
     sigma_min: float = 1e-3  # width of the optimal-transport path at t = 1 (eq. 9)
     gamma: float = 0.99
+    # Weighting of the flow loss: "advantage" (eq. 3's per-state normalization, segment sums of
+    # Q - V), "batch" (eq. 8 as printed, segment sums of Q) or "uniform" (flow BC).
+    weighting: str = "advantage"
+    standardize: bool = True  # divide the energies by their batch std before beta
+    weight_clip: float | None = None  # cap each weight at weight_clip / B (then renormalize)
+    expectile: float = 0.5  # of the in-sample value V (advantage weighting)
     # Left open by the paper.
     tau: float = 0.005  # Polyak rate of the target Q_hat
     flow_hidden: tuple[int, ...] = (256, 256)
     q_hidden: tuple[int, ...] = (256, 256)
     flow_learning_rate: float = 3e-4
     q_learning_rate: float = 3e-4
-    flow_batch_size: int = 64  # segments of H steps per flow update (softmax of eq. 8 runs over them)
+    flow_batch_size: int = 64  # segments of H steps per flow update (the softmax runs over them)
     preference_batch_size: int = 16  # (union, non-preferred) segment pairs per Q update
     ode_steps: int = 10  # Euler steps of act()
     target_ode_steps: int = 2  # Euler steps (and Hutchinson probes) for a' and log pi in the target
+    target_clipping: bool = True  # clip the soft target to +-1 / (lambda (1 - gamma))
+    act_samples: int = 1  # K: act() keeps the best of K flow samples by Q (1: one sample)
+    log_points: int = 25  # entries of the training log fit() returns
 
 
 class VectorField(nn.Module):
@@ -123,6 +157,18 @@ class QNetwork(nn.Module):
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat([self.normalizer(obs), action], dim=-1)).squeeze(-1)
+
+
+class ValueNetwork(nn.Module):
+    """V(s): the in-sample state value of the advantage weighting."""
+
+    def __init__(self, obs_dim: int, hidden: tuple[int, ...]):
+        super().__init__()
+        self.normalizer = Normalizer(obs_dim)
+        self.net = mlp(obs_dim, 1, hidden)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(self.normalizer(obs)).squeeze(-1)
 
 
 def hutchinson_divergence(field: VectorField, obs: torch.Tensor, x: torch.Tensor, t: torch.Tensor,
@@ -178,6 +224,78 @@ def energy_weights(q_values: torch.Tensor, mask: torch.Tensor, gamma: float, bet
     return torch.softmax(beta * masked_segment_sum(q_values, mask, gamma), dim=0)
 
 
+def segment_weights(values: torch.Tensor, mask: torch.Tensor, gamma: float, beta: float, standardize: bool = False,
+                    clip: float | None = None) -> torch.Tensor:
+    """softmax(beta * E) over the batch with E_i = sum_h gamma^h values_ih (values: Q for eq. 8,
+    Q - V for the advantage weighting), E divided by its batch std when ``standardize``, each
+    weight capped at clip / B (then renormalized) when ``clip`` is given."""
+    energies = masked_segment_sum(values, mask, gamma)
+    if standardize:
+        energies = energies / energies.std().clamp_min(1e-6)
+    weights = torch.softmax(beta * energies, dim=0)
+    if clip is not None:
+        weights = weights.clamp(max=clip / weights.shape[0])
+        weights = weights / weights.sum()
+    return weights
+
+
+def effective_sample_size(weights: torch.Tensor) -> torch.Tensor:
+    """(sum w)^2 / sum w^2: B for uniform weights, 1 when one segment takes all the weight."""
+    return weights.sum() ** 2 / (weights ** 2).sum()
+
+
+def expectile_loss(diff: torch.Tensor, expectile: float) -> torch.Tensor:
+    """|tau - 1(diff < 0)| * diff^2 (IQL eq. 5); tau = 0.5 is half the squared error."""
+    return torch.where(diff < 0, 1.0 - expectile, expectile) * diff ** 2
+
+
+def soft_target_bound(reward_l2: float, gamma: float) -> float:
+    """B = 1 / (lambda (1 - gamma)), the clip of the soft target Q_hat(s', a') - alpha log pi.
+
+    Why this bound: Q is only pinned where a loss touches it. The preference loss and lambda E[r^2]
+    act on the data's (s, a); the target evaluates Q_hat at flow samples a' that no loss
+    constrains, and bootstrapping feeds any error there back into Q(s, a) amplified by up to
+    1 / (1 - gamma) = 100, which is how the unclipped critic diverged. The bound is the range any
+    Q consistent with eq. 6 can take: the Bradley-Terry loss's gradient with respect to one
+    step's reward is at most 1 in magnitude (a sigmoid), while lambda r^2 pulls back with 2
+    lambda r, so at a stationary point |r| <= 1 / (2 lambda) per step, and a discounted sum of
+    such rewards is bounded by 1 / (2 lambda (1 - gamma)). Clipping at twice that (IPL's bound,
+    algorithms/ipl.py) never cuts a value the regularized objective can reach yet stops the
+    feedback loop from running away."""
+    return 1.0 / (reward_l2 * (1.0 - gamma))
+
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+
+
+def _splitmix64(x: np.ndarray) -> np.ndarray:
+    with np.errstate(over="ignore"):
+        x = x + _GOLDEN
+        x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        return x ^ (x >> np.uint64(31))
+
+
+def observation_normals(observations: np.ndarray, count: int, salt: int = 0) -> np.ndarray:
+    """Standard normal draws [N, count] keyed by each row's float32 bytes (and ``salt``).
+
+    A counter-based generator: each row's bytes are folded into a 64-bit key with splitmix64,
+    the key plus the draw's index through splitmix64 again gives uniforms, Box-Muller makes them
+    normal. A row's draws depend on that row alone, never on its position or the batch size."""
+    words = np.ascontiguousarray(np.asarray(observations, dtype=np.float32)).view(np.uint32)
+    key = _splitmix64(np.full(words.shape[0], np.uint64(salt % 2**64), dtype=np.uint64))
+    for column in range(words.shape[1]):
+        key = _splitmix64(key ^ words[:, column].astype(np.uint64))
+    pairs = (count + 1) // 2
+    index = np.arange(2 * pairs, dtype=np.uint64)
+    with np.errstate(over="ignore"):
+        bits = _splitmix64(key[:, None] + (index[None, :] + np.uint64(1)) * _GOLDEN)
+    uniforms = ((bits >> np.uint64(11)).astype(np.float64) + 0.5) / 2.0 ** 53  # in (0, 1)
+    radius = np.sqrt(-2.0 * np.log(uniforms[:, :pairs]))
+    angle = 2.0 * np.pi * uniforms[:, pairs:]
+    return np.concatenate([radius * np.cos(angle), radius * np.sin(angle)], axis=1)[:, :count]
+
+
 class NOPE:
     name = "nope"
     citation = ("Venula, Kuppurajan, Mahajan, Burnwal, Bhatt, Ravindran, Can Agents Learn Safe Behavior From"
@@ -186,23 +304,35 @@ class NOPE:
     updates_per_profile = {"smoke": 200, "quick": 20_000, "paper": 1_000_000}
 
     def __init__(self, config: NOPEConfig | None = None):
-        self.config = config or NOPEConfig()
+        self.config = config or self.config_class()
+        if self.config.weighting not in WEIGHTINGS:
+            raise ValueError(f"weighting must be one of {WEIGHTINGS}, got {self.config.weighting!r}")
         self.field: VectorField | None = None
         self.q: QNetwork | None = None
+        self.value: ValueNetwork | None = None
         self.device = torch.device("cpu")
 
-    def _build(self, obs_dim: int, act_dim: int, low: np.ndarray, high: np.ndarray) -> None:
+    @property
+    def _trains_critic(self) -> bool:
+        """The critic is needed for the weights, for best-of-K acting, or both."""
+        return self.config.weighting != "uniform" or self.config.act_samples > 1
+
+    def _build(self, obs_dim: int, act_dim: int, low: np.ndarray, high: np.ndarray, salt: int = 0) -> None:
         cfg = self.config
         self.field = VectorField(obs_dim, act_dim, tuple(cfg.flow_hidden))
         self.q = QNetwork(obs_dim, act_dim, tuple(cfg.q_hidden))
+        self.value = ValueNetwork(obs_dim, tuple(cfg.q_hidden))
         self._center = torch.as_tensor((high + low) / 2, dtype=torch.float32)
         self._scale = torch.as_tensor((high - low) / 2, dtype=torch.float32)
-        self._dims = dict(obs_dim=obs_dim, act_dim=act_dim, low=low.tolist(), high=high.tolist())
+        self._dims = dict(obs_dim=obs_dim, act_dim=act_dim, low=low.tolist(), high=high.tolist(), salt=int(salt))
+
+    def _modules(self) -> dict[str, nn.Module]:
+        return {"field": self.field, "q": self.q, "value": self.value}
 
     def _to(self, device: torch.device) -> None:
         self.device = device
-        self.field.to(device)
-        self.q.to(device)
+        for module in self._modules().values():
+            module.to(device)
         self._center, self._scale = self._center.to(device), self._scale.to(device)
 
     def _normalize_actions(self, batch: SegmentBatch) -> torch.Tensor:
@@ -218,85 +348,180 @@ class NOPE:
         self._data = data
         union = data.union
         self._build(union.observations.shape[1], union.actions.shape[1], data.action_space.low,
-                    data.action_space.high)
-        # Q sees both D_U and D_N, so both nets standardize with statistics of all the data.
+                    data.action_space.high, salt=seed)
+        # Q sees both D_U and D_N, so every net standardizes with statistics of all the data.
         all_obs = np.concatenate([union.observations, data.non_preferred.observations])
-        self.field.normalizer.fit(all_obs)
-        self.q.normalizer.fit(all_obs)
+        for module in self._modules().values():
+            module.normalizer.fit(all_obs)
         self._to(torch.device(device))
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
         self._generator = torch.Generator(device=self.device).manual_seed(seed)
+        self._log_rng = np.random.default_rng(seed + 1)
+        self._log_generator = torch.Generator(device=self.device).manual_seed(seed + 1)
         self._flow_optimizer = torch.optim.Adam(self.field.parameters(), lr=cfg.flow_learning_rate)
         self._q_optimizer = torch.optim.Adam(self.q.parameters(), lr=cfg.q_learning_rate)
+        self._value_optimizer = torch.optim.Adam(self.value.parameters(), lr=cfg.q_learning_rate)
         self._warmup = int(round(cfg.warmup_fraction * total_updates))
+        self._ess_sum, self._ess_count = 0.0, 0
+        self._last: dict[str, torch.Tensor] = {}
 
-    def _q_loss(self, pairs) -> torch.Tensor:
+    def _soft_target(self, next_obs: torch.Tensor, terminals: torch.Tensor,
+                     generator: torch.Generator) -> dict[str, torch.Tensor]:
+        """(1 - terminal) * clip(Q_hat(s', a') - alpha log pi(a'|s')), a' ~ pi clamped to the
+        bounds (eqs. 12, 13), and what the diagnostics read off it."""
+        cfg = self.config
+        with torch.no_grad():
+            a0 = torch.randn((next_obs.shape[0], self._dims["act_dim"]), generator=generator, device=self.device)
+            next_actions, log_pi = solve_flow(self.field, next_obs, a0, cfg.target_ode_steps, generator)
+            outside = (next_actions.abs() > 1).any(-1).float()
+            next_actions = next_actions.clamp(-1.0, 1.0)
+            soft = self.q_target(next_obs, next_actions) - cfg.alpha * log_pi  # eq. 12
+            clipped = torch.zeros_like(soft)
+            if cfg.target_clipping:
+                bound = soft_target_bound(cfg.reward_l2, cfg.gamma)
+                clipped = (soft.abs() > bound).float()
+                soft = soft.clamp(-bound, bound)
+            soft = (1 - terminals) * soft  # absorbing terminal: value 0
+        return {"soft": soft, "a_prime_outside": outside, "target_clipped": clipped, "log_pi": log_pi}
+
+    def _q_loss(self, pairs, generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Bradley-Terry loss on implicit-reward segment sums plus lambda * E[r^2] (eqs. 5, 6, 13)."""
         cfg = self.config
         obs, next_obs = pairs.flat("observations"), pairs.flat("next_observations")
         actions = torch.cat([self._normalize_actions(pairs.preferred), self._normalize_actions(pairs.non_preferred)])
         actions = actions.reshape(-1, actions.shape[-1])
-        with torch.no_grad():
-            a0 = torch.randn(actions.shape, generator=self._generator, device=self.device)
-            next_actions, log_pi = solve_flow(self.field, next_obs, a0, cfg.target_ode_steps, self._generator)
-            soft_next_q = self.q_target(next_obs, next_actions) - cfg.alpha * log_pi  # eq. 12
-            soft_next_q = (1 - pairs.flat("terminals")) * soft_next_q  # absorbing terminal: value 0
-        reward = self.q(obs, actions) - cfg.gamma * soft_next_q  # eq. 13
+        target = self._soft_target(next_obs, pairs.flat("terminals"), generator or self._generator)
+        q = self.q(obs, actions)
+        reward = q - cfg.gamma * target["soft"]  # eq. 13
         preferred_r, non_preferred_r = pairs.split(reward)
         mask = pairs.flat("mask")
-        return (bradley_terry_loss(preferred_r, non_preferred_r, pairs.preferred.mask, pairs.non_preferred.mask)
-                + cfg.reward_l2 * masked_mean(reward ** 2, mask))
+        preference = bradley_terry_loss(preferred_r, non_preferred_r, pairs.preferred.mask, pairs.non_preferred.mask)
+        loss = preference + cfg.reward_l2 * masked_mean(reward ** 2, mask)
+        return loss, {"q": q.detach(), "reward": reward.detach(), "mask": mask, "loss": loss.detach(),
+                      "preference_loss": preference.detach(), **target}
 
-    @torch.no_grad()
+    def _weights(self, segments: SegmentBatch, step: int) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Uniform during the warm-up (Fig. 3, line 9) and for flow BC; after it, the softmax of
+        the segment energies (module docstring). Also returns Q at the segments' steps (or None)."""
+        cfg = self.config
+        uniform = torch.full((segments.batch_size,), 1.0 / segments.batch_size, device=self.device)
+        if step < self._warmup or cfg.weighting == "uniform":
+            return uniform, None
+        with torch.no_grad():
+            q_values = self.q(segments.observations, self._normalize_actions(segments))
+            values = q_values
+            if cfg.weighting == "advantage":
+                values = q_values - self.value(segments.observations)
+            weights = segment_weights(values, segments.mask, cfg.gamma, cfg.beta, cfg.standardize, cfg.weight_clip)
+        return weights, q_values
+
     def _segment_weights(self, segments: SegmentBatch, step: int) -> torch.Tensor:
-        """Uniform during the warm-up (Fig. 3, line 9), softmax of the energies after (eqs. 7, 8)."""
-        if step < self._warmup:
-            return torch.full((segments.batch_size,), 1.0 / segments.batch_size, device=self.device)
-        q_values = self.q(segments.observations, self._normalize_actions(segments))
-        return energy_weights(q_values, segments.mask, self.config.gamma, self.config.beta)
+        return self._weights(segments, step)[0]
+
+    def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
 
     def _update(self, step: int) -> None:
         """One iteration of Fig. 3."""
         cfg = self.config
-        pairs = sample_preference_pairs(self._data, self._rng, cfg.preference_batch_size, cfg.horizon, self.device)
         segments = SegmentBatch.from_segments(
             self._data.union.sample_segments(self._rng, cfg.flow_batch_size, cfg.horizon), self.device)
-        if step >= self._warmup:
-            q_loss = self._q_loss(pairs)
-            self._q_optimizer.zero_grad(set_to_none=True)
-            q_loss.backward()
-            self._q_optimizer.step()
+        if step >= self._warmup and self._trains_critic:
+            pairs = sample_preference_pairs(self._data, self._rng, cfg.preference_batch_size, cfg.horizon,
+                                            self.device)
+            q_loss, stats = self._q_loss(pairs)
+            self._step(self._q_optimizer, q_loss)
             polyak_update(self.q_target, self.q, cfg.tau)
-        weights = self._segment_weights(segments, step)
+            self._last.update({f"critic_{k}": v for k, v in stats.items()})
+        weights, q_values = self._weights(segments, step)
+        if q_values is not None and cfg.weighting == "advantage":
+            # V(s) ~ the expectile of Q over the data's actions at s (in-sample: data actions only).
+            diff = q_values - self.value(segments.observations)
+            value_loss = masked_mean(expectile_loss(diff, cfg.expectile), segments.mask)
+            self._step(self._value_optimizer, value_loss)
+            self._last["value_loss"] = value_loss.detach()
+            self._last["advantage"] = diff.detach()
+            self._last["segment_mask"] = segments.mask
         flow_loss = cfm_loss(self.field, segments.observations, self._normalize_actions(segments), segments.mask,
                              weights, cfg.sigma_min, self._generator)
-        self._flow_optimizer.zero_grad(set_to_none=True)
-        flow_loss.backward()
-        self._flow_optimizer.step()
+        self._step(self._flow_optimizer, flow_loss)
+        self._last["flow_loss"] = flow_loss.detach()
+        self._last["weights"] = weights
+        self._ess_sum += float(effective_sample_size(weights))
+        self._ess_count += 1
 
-    def fit(self, data: AgentData, budget: Budget, seed: int, *, device: str = "cpu", progress: bool = False) -> None:
+    @torch.no_grad()
+    def _log_entry(self, step: int) -> dict:
+        """The training log's entry after update ``step`` (0-based), from that update's tensors
+        (and a fresh critic evaluation in the warm-up, where Q is not trained)."""
+        cfg = self.config
+        last = self._last
+        weights = last["weights"]
+        entry = {"update": step + 1, "ess": self._ess_sum / max(self._ess_count, 1),
+                 "ess_last": float(effective_sample_size(weights)), "weight_max": float(weights.max() * len(weights)),
+                 "flow_loss": float(last["flow_loss"])}
+        self._ess_sum, self._ess_count = 0.0, 0
+        if self._trains_critic:
+            if "critic_q" not in last or step < self._warmup:  # the warm-up: Q as it stands, not trained
+                # Own random streams: logging never changes what training draws.
+                pairs = sample_preference_pairs(self._data, self._log_rng, cfg.preference_batch_size, cfg.horizon,
+                                                self.device)
+                last.update({f"critic_{k}": v for k, v in self._q_loss(pairs, self._log_generator)[1].items()})
+            mask = last["critic_mask"] > 0
+            q, reward = last["critic_q"][mask], last["critic_reward"][mask]
+            entry.update({"q_mean": float(q.mean()), "q_std": float(q.std()),
+                          "implied_reward_mean": float(reward.mean()), "implied_reward_std": float(reward.std()),
+                          "q_loss": float(last["critic_loss"]),
+                          "preference_loss": float(last["critic_preference_loss"]),
+                          "a_prime_outside": float(last["critic_a_prime_outside"][mask].mean()),
+                          "target_clipped": float(last["critic_target_clipped"][mask].mean()),
+                          "log_pi_mean": float(last["critic_log_pi"][mask].mean())})
+        if "advantage" in last:
+            advantage = last["advantage"][last["segment_mask"] > 0]
+            entry.update({"advantage_std": float(advantage.std()), "value_loss": float(last["value_loss"])})
+        return entry
+
+    def fit(self, data: AgentData, budget: Budget, seed: int, *, device: str = "cpu",
+            progress: bool = False) -> list[dict]:
         self._prepare(data, seed, budget.updates, device)
-        with progress_bar(budget.updates, f"{self.name} fit", progress) as bar:
-            for step in range(budget.updates):
+        total = budget.updates
+        points = set(np.linspace(0, total - 1, min(total, self.config.log_points)).round().astype(int).tolist())
+        log: list[dict] = []
+        with progress_bar(total, f"{self.name} fit", progress) as bar:
+            for step in range(total):
                 self._update(step)
+                if step in points:
+                    log.append(self._log_entry(step))
                 bar.update()
         self._finish()
+        return log
 
     def _finish(self) -> None:
         # Training state goes; what act(), save() and the diagnostics need stays.
-        for key in ("_data", "_rng", "_generator", "_flow_optimizer", "_q_optimizer", "q_target"):
+        for key in ("_data", "_rng", "_generator", "_log_rng", "_log_generator", "_flow_optimizer", "_q_optimizer", "_value_optimizer", "q_target",
+                    "_last", "_ess_sum", "_ess_count"):
             self.__dict__.pop(key, None)
-        self.field.eval()
-        self.q.eval()
+        for module in self._modules().values():
+            module.eval()
 
     # Acting and inspection -----------------------------------------------------------------
 
     @torch.no_grad()
     def act(self, observations: np.ndarray) -> np.ndarray:
-        obs = torch.tensor(np.asarray(observations, dtype=np.float32), device=self.device)  # copy: inputs may be read-only
-        a0 = torch.zeros((obs.shape[0], self._dims["act_dim"]), device=self.device)
-        x, _ = solve_flow(self.field, obs, a0, self.config.ode_steps)
-        action = self._center + self._scale * x.clamp(-1.0, 1.0)
+        observations = np.asarray(observations, dtype=np.float32)
+        n, act_dim, k = observations.shape[0], self._dims["act_dim"], max(int(self.config.act_samples), 1)
+        noise = observation_normals(observations, k * act_dim, salt=self._dims.get("salt", 0))
+        a0 = torch.tensor(noise.reshape(n * k, act_dim), dtype=torch.float32, device=self.device)
+        obs = torch.tensor(observations, device=self.device)  # copy: inputs may be read-only
+        obs_k = obs.repeat_interleave(k, dim=0)
+        x, _ = solve_flow(self.field, obs_k, a0, self.config.ode_steps)
+        x = x.clamp(-1.0, 1.0)
+        if k > 1:
+            best = self.q(obs_k, x).reshape(n, k).argmax(-1)
+            x = x.reshape(n, k, act_dim)[torch.arange(n, device=self.device), best]
+        action = self._center + self._scale * x
         return action.cpu().numpy().astype(np.float32)
 
     @torch.no_grad()
@@ -307,17 +532,49 @@ class NOPE:
         return self.q(obs, act).cpu().numpy()
 
     def save(self, path) -> None:
-        save_checkpoint(path, self.config, {"field": self.field, "q": self.q}, **self._dims)
+        save_checkpoint(path, self.config, self._modules(), **self._dims)
 
     def load(self, path) -> None:
         checkpoint = load_checkpoint(path)
         config = checkpoint["config"]
-        self.config = NOPEConfig(**{**config, "flow_hidden": tuple(config["flow_hidden"]),
-                                    "q_hidden": tuple(config["q_hidden"])})
+        known = {f.name for f in dataclasses.fields(self.config_class)}
+        self.config = self.config_class(**{**{k: v for k, v in config.items() if k in known},
+                                           "flow_hidden": tuple(config["flow_hidden"]),
+                                           "q_hidden": tuple(config["q_hidden"])})
         dims = checkpoint["extra"]
         self._build(dims["obs_dim"], dims["act_dim"], np.asarray(dims["low"], np.float32),
-                    np.asarray(dims["high"], np.float32))
-        self.field.load_state_dict(checkpoint["modules"]["field"])
-        self.q.load_state_dict(checkpoint["modules"]["q"])
+                    np.asarray(dims["high"], np.float32), salt=dims.get("salt", 0))
+        for key, module in self._modules().items():
+            module.load_state_dict(checkpoint["modules"][key])
         self._to(torch.device("cpu"))
         self._finish()
+
+
+@dataclass
+class NOPEEq8Config(NOPEConfig):
+    weighting: str = "batch"  # eq. 8 as printed: softmax over the batch of sum_h gamma^h Q
+    standardize: bool = False
+    beta: float = 0.05
+
+
+class NOPEEq8(NOPE):
+    """NOPE with eq. 8 exactly as printed (softmax over the batch of the segment sums of Q), with
+    the stable critic and the sampling of the default."""
+
+    name = "nope-eq8"
+    config_class = NOPEEq8Config
+
+
+@dataclass
+class FlowBCConfig(NOPEConfig):
+    weighting: str = "uniform"  # w_i = 1/B throughout: no critic is trained
+
+
+class FlowBC(NOPE):
+    """NOPE's flow policy with uniform weights (NOPE's own ablation): conditional flow matching on
+    D_U, sampled like NOPE; the critic is not trained."""
+
+    name = "flow-bc"
+    citation = ("Lipman, Chen, Ben-Hamu, Nickel, Le, Flow Matching for Generative Modeling, ICLR 2023 (as NOPE's"
+                " policy, Venula et al.)")
+    config_class = FlowBCConfig
