@@ -26,6 +26,8 @@ REFERENCE_AGENT = "bc-pref"
 
 BUILTIN_AGENTS: dict[str, str] = {
     "nope": "safeneg_bench.algorithms.nope:NOPE",
+    "nope-eq8": "safeneg_bench.algorithms.nope:NOPEEq8",
+    "flow-bc": "safeneg_bench.algorithms.nope:FlowBC",
     "bc-union": "safeneg_bench.algorithms.bc:BC",
     "dwbc": "safeneg_bench.algorithms.dwbc:DWBC",
     "safedice": "safeneg_bench.algorithms.safedice:SafeDICE",
