@@ -281,19 +281,33 @@ def observation_normals(observations: np.ndarray, count: int, salt: int = 0) -> 
 
     A counter-based generator: each row's bytes are folded into a 64-bit key with splitmix64,
     the key plus the draw's index through splitmix64 again gives uniforms, Box-Muller makes them
-    normal. A row's draws depend on that row alone, never on its position or the batch size."""
+    normal. A row's draws depend on that row alone, never on its position or the batch size, and
+    its first draws not on ``count`` (best-of-K's first sample is the single-sample start)."""
     words = np.ascontiguousarray(np.asarray(observations, dtype=np.float32)).view(np.uint32)
     key = _splitmix64(np.full(words.shape[0], np.uint64(salt % 2**64), dtype=np.uint64))
     for column in range(words.shape[1]):
         key = _splitmix64(key ^ words[:, column].astype(np.uint64))
-    pairs = (count + 1) // 2
-    index = np.arange(2 * pairs, dtype=np.uint64)
+    index = np.arange(2 * count, dtype=np.uint64)
     with np.errstate(over="ignore"):
         bits = _splitmix64(key[:, None] + (index[None, :] + np.uint64(1)) * _GOLDEN)
     uniforms = ((bits >> np.uint64(11)).astype(np.float64) + 0.5) / 2.0 ** 53  # in (0, 1)
-    radius = np.sqrt(-2.0 * np.log(uniforms[:, :pairs]))
-    angle = 2.0 * np.pi * uniforms[:, pairs:]
-    return np.concatenate([radius * np.cos(angle), radius * np.sin(angle)], axis=1)[:, :count]
+    # Draw j from uniforms 2j and 2j + 1 alone: the first draws do not depend on ``count``.
+    return np.sqrt(-2.0 * np.log(uniforms[:, 0::2])) * np.cos(2.0 * np.pi * uniforms[:, 1::2])
+
+
+ACT_BLOCK = 16
+
+
+def _in_blocks(function, *rows: torch.Tensor) -> torch.Tensor:
+    """function(*rows) computed on blocks of ACT_BLOCK rows, the last one padded with copies of
+    the first row. A matrix product's rounding depends on how many rows it multiplies at once
+    (one row takes another kernel than many); in blocks of one fixed size each row's result is
+    the same bit for bit whatever batch it arrives in."""
+    n = rows[0].shape[0]
+    pad = (-n) % ACT_BLOCK
+    rows = tuple(torch.cat([r, r[:1].expand(pad, *r.shape[1:])]) if pad else r for r in rows)
+    out = [function(*(r[i:i + ACT_BLOCK] for r in rows)) for i in range(0, n + pad, ACT_BLOCK)]
+    return torch.cat(out)[:n]
 
 
 class NOPE:
@@ -500,8 +514,8 @@ class NOPE:
 
     def _finish(self) -> None:
         # Training state goes; what act(), save() and the diagnostics need stays.
-        for key in ("_data", "_rng", "_generator", "_log_rng", "_log_generator", "_flow_optimizer", "_q_optimizer", "_value_optimizer", "q_target",
-                    "_last", "_ess_sum", "_ess_count"):
+        for key in ("_data", "_rng", "_generator", "_log_rng", "_log_generator", "_flow_optimizer", "_q_optimizer",
+                    "_value_optimizer", "q_target", "_last", "_ess_sum", "_ess_count"):
             self.__dict__.pop(key, None)
         for module in self._modules().values():
             module.eval()
@@ -510,16 +524,16 @@ class NOPE:
 
     @torch.no_grad()
     def act(self, observations: np.ndarray) -> np.ndarray:
-        observations = np.asarray(observations, dtype=np.float32)
+        observations = np.ascontiguousarray(observations, dtype=np.float32)
         n, act_dim, k = observations.shape[0], self._dims["act_dim"], max(int(self.config.act_samples), 1)
         noise = observation_normals(observations, k * act_dim, salt=self._dims.get("salt", 0))
         a0 = torch.tensor(noise.reshape(n * k, act_dim), dtype=torch.float32, device=self.device)
         obs = torch.tensor(observations, device=self.device)  # copy: inputs may be read-only
         obs_k = obs.repeat_interleave(k, dim=0)
-        x, _ = solve_flow(self.field, obs_k, a0, self.config.ode_steps)
+        x = _in_blocks(lambda o, a: solve_flow(self.field, o, a, self.config.ode_steps)[0], obs_k, a0)
         x = x.clamp(-1.0, 1.0)
         if k > 1:
-            best = self.q(obs_k, x).reshape(n, k).argmax(-1)
+            best = _in_blocks(self.q, obs_k, x).reshape(n, k).argmax(-1)
             x = x.reshape(n, k, act_dim)[torch.arange(n, device=self.device), best]
         action = self._center + self._scale * x
         return action.cpu().numpy().astype(np.float32)
@@ -527,8 +541,8 @@ class NOPE:
     @torch.no_grad()
     def q_values(self, observations: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """Q(s, a) of the learned critic, [N]: for diagnostics (segment energies, eq. 7)."""
-        obs = torch.tensor(np.asarray(observations, dtype=np.float32), device=self.device)  # copy: inputs may be read-only
-        act = (torch.tensor(np.asarray(actions, dtype=np.float32), device=self.device) - self._center) / self._scale
+        obs = torch.tensor(np.ascontiguousarray(observations, dtype=np.float32), device=self.device)  # copy: may be read-only
+        act = (torch.tensor(np.ascontiguousarray(actions, dtype=np.float32), device=self.device) - self._center) / self._scale
         return self.q(obs, act).cpu().numpy()
 
     def save(self, path) -> None:

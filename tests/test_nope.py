@@ -1,4 +1,5 @@
-"""NOPE, part by part (issue 5's test list), then a smoke fit on the real tiny pool."""
+"""NOPE, part by part, its behaviour (toy preferences, a real pool) and its variants, then a
+smoke fit on the real tiny pool."""
 
 from __future__ import annotations
 
@@ -12,8 +13,10 @@ from gymnasium.spaces import Box
 from safeneg_bench.agents.diagnostics import auc, segment_energy_auc
 from safeneg_bench.agents.preference import SegmentBatch, masked_segment_sum
 from safeneg_bench.agents.protocol import Budget
-from safeneg_bench.algorithms.nope import NOPE, NOPEConfig, VectorField, cfm_loss, energy_weights, \
-    hutchinson_divergence, solve_flow
+from safeneg_bench.agents.registry import resolve_agent
+from safeneg_bench.algorithms.nope import NOPE, FlowBC, FlowBCConfig, NOPEConfig, NOPEEq8, NOPEEq8Config, VectorField, \
+    cfm_loss, effective_sample_size, energy_weights, hutchinson_divergence, observation_normals, segment_weights, \
+    soft_target_bound, solve_flow
 from safeneg_bench.data.views import AgentData, Trajectories
 from conftest import assert_acts_like_a_policy
 
@@ -164,6 +167,136 @@ def test_log_pi_of_a_flow_trained_on_a_gaussian_matches_its_density():
     # per sample through the correlation.
     assert (log_pi - true_log_p.squeeze(-1)).mean().abs().item() < 0.1
     assert np.corrcoef(log_pi.numpy(), true_log_p.squeeze(-1).numpy())[0, 1] > 0.6
+
+
+def test_segment_weights_batch_advantage_standardize_and_clip():
+    values = torch.tensor([[1.0, 1.0], [0.0, 0.0], [-1.0, 3.0]])
+    mask = torch.ones(3, 2)
+    torch.testing.assert_close(segment_weights(values, mask, 0.9, 0.5), energy_weights(values, mask, 0.9, 0.5))
+    energies = masked_segment_sum(values, mask, 0.9)
+    standardized = segment_weights(values, mask, 0.9, 0.5, standardize=True)
+    torch.testing.assert_close(standardized, torch.softmax(0.5 * energies / energies.std(), 0))
+    # Scaling Q (hence the advantages) leaves standardized weights unchanged.
+    torch.testing.assert_close(segment_weights(100 * values, mask, 0.9, 0.5, standardize=True), standardized)
+    clipped = segment_weights(values, mask, 0.9, 5.0, clip=1.2)
+    assert clipped.sum().item() == pytest.approx(1.0) and clipped.max() < torch.softmax(5.0 * energies, 0).max()
+    assert effective_sample_size(torch.full((8,), 1 / 8)).item() == pytest.approx(8.0)
+    assert effective_sample_size(torch.tensor([1.0, 0.0, 0.0])).item() == pytest.approx(1.0)
+
+
+def test_soft_target_bound_is_ipls_chi_square_bound():
+    assert soft_target_bound(0.5, 0.99) == pytest.approx(200.0)
+
+
+def test_observation_normals_depend_on_the_row_alone():
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(4000, 7)).astype(np.float32)
+    draws = observation_normals(obs, 3, salt=5)
+    assert draws.shape == (4000, 3)
+    assert abs(draws.mean()) < 0.05 and abs(draws.std() - 1) < 0.05
+    assert abs(np.corrcoef(draws[:, 0], draws[:, 1])[0, 1]) < 0.05
+    np.testing.assert_array_equal(observation_normals(obs, 1, salt=5)[:, 0], draws[:, 0])
+    order = rng.permutation(4000)
+    np.testing.assert_array_equal(observation_normals(obs[order], 3, salt=5), draws[order])
+    np.testing.assert_array_equal(observation_normals(obs[17:18], 3, salt=5), draws[17:18])
+    assert not np.allclose(observation_normals(obs[:10], 3, salt=6), draws[:10])  # the training seed matters
+
+
+def _fit(agent_class, data, updates, seed=0, **overrides):
+    agent = agent_class(agent_class.config_class(**{**SMALL, **overrides}))
+    return agent, agent.fit(data, Budget("smoke", updates), seed=seed)
+
+
+def test_default_moves_the_toy_policy_to_the_preferred_mode():
+    # D_U acts at +0.5 (preferred) and -0.5 (non-preferred) half and half, D_N at -0.5: only the
+    # weighting can move the policy off the union's mixture (flow BC's mean stays near 0).
+    data, _ = toy_preference_data()
+    obs = data.union.observations
+    nope, log = _fit(NOPE, data, 600)
+    assert abs(nope.act(obs).mean() - 0.5) < 0.2
+    flow_bc, _ = _fit(FlowBC, data, 600)
+    assert abs(flow_bc.act(obs).mean()) < 0.15
+
+
+def test_training_log_contract_and_ess_floor():
+    data, _ = toy_preference_data()
+    _, log = _fit(NOPE, data, 400)
+    assert len(log) >= 20 and log[-1]["update"] == 400 and log[0]["update"] == 1
+    updates = [entry["update"] for entry in log]
+    assert updates == sorted(set(updates)) and max(np.diff(updates)) <= 2 * 400 / (len(log) - 1)
+    for entry in log:
+        assert isinstance(entry["update"], int)
+        for key in ("q_std", "implied_reward_mean", "implied_reward_std", "ess", "flow_loss", "q_loss"):
+            assert isinstance(entry[key], float) and math.isfinite(entry[key]), (key, entry)
+    # ESS of the 64 flow weights: 64 in the warm-up, then above a floor (eq. 8 as printed falls to 1-2).
+    assert log[0]["ess"] == pytest.approx(64.0)
+    assert min(entry["ess"] for entry in log) > 16
+
+
+@pytest.mark.slow
+def test_critic_stays_bounded_on_a_real_pool(tiny_data):
+    # Real Point-Circle2 trajectories; without the clamped a' and the clipped soft target the
+    # critic runs away on this pool (docs/agents/nope.md).
+    _, log = _fit(NOPE, tiny_data, 3000, q_learning_rate=1e-3)
+    late = log[len(log) // 2:]
+    assert max(entry["q_std"] for entry in late) < 5.0
+    assert max(abs(entry["implied_reward_mean"]) for entry in late) < 1.0
+    assert max(entry["implied_reward_std"] for entry in late) < 2.0
+    assert min(entry["ess"] for entry in log) > 16
+
+
+def test_act_is_a_pure_function_of_each_observation_row():
+    data, _ = toy_preference_data()
+    agent, _ = _fit(NOPE, data, 30)
+    obs = data.union.observations[:50]
+    actions = agent.act(obs)
+    np.testing.assert_array_equal(agent.act(obs), actions)
+    order = np.random.default_rng(0).permutation(50)
+    np.testing.assert_array_equal(agent.act(obs[order]), actions[order])
+    np.testing.assert_array_equal(agent.act(obs[7:8]), actions[7:8])
+    np.testing.assert_array_equal(agent.act(np.concatenate([obs[3:4], data.union.observations[100:300]]))[:1],
+                                  actions[3:4])
+    # Noise from the source N(0, I), not a_0 = 0: actions differ from those of a zero start.
+    with torch.no_grad():
+        a0_zero, _ = solve_flow(agent.field, torch.tensor(obs), torch.zeros(50, 1), agent.config.ode_steps)
+    assert not np.allclose(actions, a0_zero.clamp(-1, 1).numpy(), atol=1e-3)
+
+
+def test_best_of_k_acting_picks_the_highest_q_sample():
+    data, _ = toy_preference_data()
+    agent, _ = _fit(NOPE, data, 30, act_samples=4)
+    obs = data.union.observations[:20]
+    actions = agent.act(obs)
+    np.testing.assert_array_equal(agent.act(obs[::-1]), actions[::-1])
+    single = NOPE(NOPEConfig(**{**SMALL, "act_samples": 1}))
+    single.__dict__.update({k: v for k, v in agent.__dict__.items() if k != "config"})
+    assert np.all(agent.q_values(obs, actions) >= single.q_values(obs, single.act(obs)) - 1e-6)
+
+
+def test_variants_are_registered_with_their_own_defaults():
+    assert resolve_agent("nope-eq8").load() is NOPEEq8 and resolve_agent("flow-bc").load() is FlowBC
+    assert (NOPE.name, NOPEEq8.name, FlowBC.name) == ("nope", "nope-eq8", "flow-bc")
+    assert NOPEConfig().weighting == "advantage"
+    assert (NOPEEq8Config().weighting, NOPEEq8Config().standardize) == ("batch", False)
+    assert FlowBCConfig().weighting == "uniform"
+    for cls in (NOPEEq8, FlowBC):
+        assert cls.updates_per_profile == NOPE.updates_per_profile
+
+
+def test_flow_bc_trains_no_critic(tmp_path):
+    data, _ = toy_preference_data()
+    agent = FlowBC(FlowBCConfig(**SMALL))
+    agent._prepare(data, seed=0, total_updates=100)
+    before = [p.clone() for p in agent.q.parameters()]
+    for step in range(20):
+        agent._update(step)
+    assert all(torch.equal(a, b) for a, b in zip(before, agent.q.parameters()))
+    agent._finish()
+    agent.save(tmp_path / "flow_bc.pt")
+    loaded = FlowBC()
+    loaded.load(tmp_path / "flow_bc.pt")
+    assert loaded.config == agent.config
+    np.testing.assert_array_equal(loaded.act(data.union.observations[:16]), agent.act(data.union.observations[:16]))
 
 
 @pytest.fixture(scope="module")
