@@ -22,16 +22,50 @@ def _device(name: str | None) -> str:
     return "cuda" if torch.cuda.is_available() else "cpu"
 
 
+def _count(minimum: int):
+    """An argparse type: an integer of at least ``minimum``."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{value} is below the minimum of {minimum}")
+        return value
+    return parse
+
+
+def _fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"{value} is not strictly between 0 and 1")
+    return value
+
+
+def _path(text: str) -> str:
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty path")
+    return text
+
+
 def _split_args(parser: argparse.ArgumentParser) -> None:
+    from safeneg_bench.data.splits import SplitConfig
+
+    default = SplitConfig()
     group = parser.add_argument_group("split (D_N / D_U)")
-    group.add_argument("--n-neg", type=int, default=50, help="|D_N| (default 50)")
-    group.add_argument("--n-union", type=int, default=500, help="|D_U| (default 500)")
-    group.add_argument("--union-neg-fraction", type=float, default=0.5,
-                       help="non-preferred fraction of D_U (default 0.5)")
+    group.add_argument("--n-neg", type=_count(1), default=default.n_neg, help=f"|D_N| (default {default.n_neg})")
+    group.add_argument("--n-union", type=_count(1), default=default.n_union,
+                       help=f"|D_U| (default {default.n_union})")
+    group.add_argument("--union-neg-fraction", type=_fraction, default=default.union_neg_fraction,
+                       help=f"non-preferred fraction of D_U (default {default.union_neg_fraction})")
     group = parser.add_argument_group("pool")
     group.add_argument("--source", default=None, help="pool source (default: the task's own)")
-    group.add_argument("--pool-size", type=int, default=None, help="trajectories in the pool (default: the task's)")
-    group.add_argument("--pool-seed", type=int, default=0)
+    group.add_argument("--pool-size", type=_count(1), default=None,
+                       help="trajectories in the pool (default: the task's)")
+    group.add_argument("--pool-seed", type=_count(0), default=0)
 
 
 def _settings(args) -> "RunSettings":
@@ -43,31 +77,48 @@ def _settings(args) -> "RunSettings":
 
 
 def _seeds(args) -> list[int]:
-    from safeneg_bench.runs.runner import PROFILE_SEEDS
+    from safeneg_bench.profiles import get_profile
 
-    if args.seeds is None:
-        return list(range(PROFILE_SEEDS[args.profile]))
-    if len(args.seeds) == 1:  # a count
-        if args.seeds[0] < 1:
-            raise UserError(f"--seeds {args.seeds[0]}: give a number of seeds >= 1 or a list of two or more seeds")
-        return list(range(args.seeds[0]))
-    return list(dict.fromkeys(args.seeds))
+    if args.seed and args.seeds:
+        raise UserError("give --seeds (a number of seeds) or --seed (one seed, repeatable), not both")
+    if args.seed:
+        return list(dict.fromkeys(args.seed))
+    return list(range(args.seeds or get_profile(args.profile).seeds))
+
+
+def _preflight(entry, profile: str) -> type:
+    """Load an agent class and check what a job will need of it, before any work."""
+    from safeneg_bench.profiles import budget_for
+
+    agent_class = entry.load()
+    missing = [m for m in ("fit", "act", "save", "load") if not callable(getattr(agent_class, m, None))]
+    if missing:
+        raise UserError(f"agent {entry.name}: {agent_class.__name__} has no {', '.join(missing)} method(s)"
+                        " (see docs/agent-protocol.md)")
+    budget_for(agent_class, profile)
+    return agent_class
 
 
 def _jobs(args) -> list:
     from safeneg_bench.agents import resolve_agent
+    from safeneg_bench.agents.configs import parse_overrides
+    from safeneg_bench.agents.registry import REFERENCE_AGENT
     from safeneg_bench.data import SplitConfig
     from safeneg_bench.runs.ablations import ablation_splits
     from safeneg_bench.runs.runner import Job
     from safeneg_bench.tasks import get_task, list_tasks
 
     tasks = [get_task(t).name for t in args.task] if args.task else [t.name for t in list_tasks()]
-    for agent in args.agent:
-        resolve_agent(agent)  # an unknown name fails here, before any work
+    _preflight(resolve_agent(REFERENCE_AGENT), args.profile)  # every job needs its reference
+    overrides = {}
+    for agent in args.agent:  # an unknown or broken agent fails here, before any work
+        agent_class = _preflight(resolve_agent(agent), args.profile)
+        pairs = parse_overrides(agent_class.config_class, args.set, agent) if args.set else {}
+        overrides[agent] = tuple(sorted(pairs.items()))
     base = SplitConfig(args.n_neg, args.n_union, args.union_neg_fraction)
     splits = ablation_splits(args.ablation, base) if args.ablation else [base]
-    return [Job(agent, task, seed, split) for task in tasks for split in splits for seed in _seeds(args)
-            for agent in args.agent]
+    return [Job(agent, task, seed, split, overrides[agent]) for task in tasks for split in splits
+            for seed in _seeds(args) for agent in args.agent]
 
 
 def cmd_run(args) -> int:
@@ -76,9 +127,10 @@ def cmd_run(args) -> int:
     jobs = _jobs(args)
     settings = _settings(args)
     started = time.perf_counter()
-    outcome = run_sweep(jobs, settings, workers=args.workers, backend=args.backend, address=args.address)
-    print(f"{len(outcome.ok)} done, {len(outcome.failed)} failed, {len(outcome.skipped)} already there"
-          f" ({len(outcome.references)} BC-Pref references trained or shared; {time.perf_counter() - started:.0f} s);"
+    outcome = run_sweep(jobs, settings, workers=args.workers, backend=args.backend, address=args.address,
+                        job_timeout=args.job_timeout)
+    print(f"{len(outcome.ok)} done, {len(outcome.failed)} failed, {len(outcome.skipped)} already there or claimed"
+          f" ({len(outcome.references)} BC-Pref references trained; {time.perf_counter() - started:.0f} s);"
           f" results under {args.out}")
     failures = failed_jobs(jobs, settings)
     if failures:
@@ -88,10 +140,18 @@ def cmd_run(args) -> int:
     return 1 if failures else 0
 
 
+def cmd_migrate(args) -> int:
+    from safeneg_bench.runs.migrate import migrate_store
+
+    moved, dropped = migrate_store(Path(args.runs))
+    print(f"{args.runs}: {moved} result(s) converted to schema 2, {dropped} shared BC-Pref copies removed")
+    return 0
+
+
 def cmd_leaderboard(args) -> int:
     from safeneg_bench.leaderboard.report import write_leaderboard
 
-    path = write_leaderboard(args.runs, args.out, reps=args.bootstrap_resamples)
+    path = write_leaderboard(args.runs, args.out, reps=args.bootstrap_resamples, profile=args.profile)
     print(f"leaderboard written to {path}")
     return 0
 
@@ -229,30 +289,42 @@ def build_parser() -> argparse.ArgumentParser:
                      help="agent name, package.module:Class or path/file.py:Class (repeatable)")
     run.add_argument("--task", action="append", default=None,
                      help="task name or DSRL name (repeatable; default: every task)")
-    run.add_argument("--seeds", type=int, nargs="+", default=None,
-                     help="a number of seeds (3 = seeds 0 1 2) or a list of two or more seeds"
-                          " (default: the profile's: smoke 1, quick 3, paper 5)")
+    run.add_argument("--seeds", type=_count(1), default=None,
+                     help="a number of seeds: 3 = seeds 0 1 2 (default: the profile's: smoke 1, quick 3, paper 5)")
+    run.add_argument("--seed", type=_count(0), action="append", default=None,
+                     help="one seed to run (repeatable; instead of --seeds)")
+    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                     help="set a field of the agents' config (repeatable), e.g. --set beta=0.1; part of the"
+                          " results' identity")
     run.add_argument("--ablation", choices=["neg_size", "union_size", "union_ratio"], default=None,
                      help="vary the split (safeneg-bench list ablations shows the values)")
-    run.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+    run.add_argument("--workers", type=_count(1), default=os.cpu_count() or 1,
                      help="parallel jobs, one torch thread each (default: the number of cores)")
     run.add_argument("--backend", choices=["local", "ray"], default="local",
                      help="local processes (default) or Ray core tasks (pip install safeneg-bench[ray])")
     run.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
     run.add_argument("--profile", choices=["smoke", "quick", "paper"], default="quick")
-    run.add_argument("--out", default="runs")
+    run.add_argument("--out", type=_path, default="runs")
+    run.add_argument("--job-timeout", type=_count(1), default=None,
+                     help="seconds a job may run before it is stopped and marked failed (default: no limit)")
     run.add_argument("--device", choices=["cpu", "cuda"], default=None, help="default: cuda when available")
-    run.add_argument("--episodes", type=int, default=None, help="evaluation episodes (default: the profile's)")
+    run.add_argument("--episodes", type=_count(1), default=None, help="evaluation episodes (default: the profile's)")
     run.add_argument("--retry-failed", action="store_true", help="rerun jobs that failed before")
     _split_args(run)
     run.set_defaults(func=cmd_run)
 
     board = commands.add_parser("leaderboard", help="recompute every number from result files; write markdown")
-    board.add_argument("--runs", default="runs")
-    board.add_argument("--out", default="leaderboards")
+    board.add_argument("--runs", type=_path, default="runs")
+    board.add_argument("--out", type=_path, default="leaderboards")
+    board.add_argument("--profile", choices=["smoke", "quick", "paper"], default=None,
+                       help="the profile ranked (default: the most common among the results)")
     board.add_argument("--bootstrap-resamples", type=int, default=1000,
                        help="resamples of the cross-task rliable intervals (default 1000, as the paper)")
     board.set_defaults(func=cmd_leaderboard)
+
+    migrate = commands.add_parser("migrate", help="convert a result store to the current result schema, in place")
+    migrate.add_argument("--runs", type=_path, required=True)
+    migrate.set_defaults(func=cmd_migrate)
 
     listing = commands.add_parser("list", help="list tasks, agents or ablations")
     listing.add_argument("what", choices=["tasks", "agents", "ablations"])
@@ -299,8 +371,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo = commands.add_parser("demo", help="the main job on the built-in default (make demo)")
     demo.add_argument("--out", default="demo-output")
     demo.add_argument("--device", choices=["cpu", "cuda"], default=None)
-    demo.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    demo.add_argument("--seeds", type=int, default=1, help="number of seeds (default 1: about 11 minutes on 2 cores)")
+    demo.add_argument("--workers", type=_count(1), default=os.cpu_count() or 1)
+    demo.add_argument("--seeds", type=_count(1), default=1, help="number of seeds (default 1: about 11 minutes on 2 cores)")
     demo.add_argument("--profile", choices=["smoke", "quick", "paper"], default="quick")
     demo.set_defaults(func=cmd_demo)
     return parser

@@ -58,3 +58,37 @@ class Zero(_Base):
 
     def act(self, observations):
         return np.zeros((len(observations), self.act_dim), np.float32)
+
+
+class ExitsInFit(Zero):
+    def fit(self, data, budget, seed, *, device="cpu", progress=False):
+        import sys
+
+        sys.exit(0)
+
+
+class DiesInFit(Zero):
+    def fit(self, data, budget, seed, *, device="cpu", progress=False):
+        import os
+
+        os._exit(3)
+
+
+class HangsInFit(Zero):
+    def fit(self, data, budget, seed, *, device="cpu", progress=False):
+        import time
+
+        time.sleep(600)
+
+
+class BadTrainLog(Zero):
+    def fit(self, data, budget, seed, *, device="cpu", progress=False):
+        super().fit(data, budget, seed)
+        return [{"loss": 1.0}]
+
+
+class NoLoad:
+    name = "no-load"
+    citation = "none"
+    config_class = NoConfig
+    updates_per_profile = {"smoke": 1, "quick": 1, "paper": 1}

@@ -45,18 +45,19 @@ def test_impossible_split_fails_before_any_training(tmp_path):
 @pytest.mark.slow
 def test_run_resume_leaderboard_end_to_end(tmp_path):
     out = tmp_path / "runs"
-    first = cli("run", "--agent", "bc-union", "--task", "point-circle2", "--seeds", "0", "1", *TINY, "--out", out)
+    first = cli("run", "--agent", "bc-union", "--task", "point-circle2", "--seeds", "2", *TINY, "--out", out)
     assert "2 done, 0 failed" in first.stdout
     results = sorted(out.rglob("seed*.json"))
     assert len(results) == 4  # two bc-union jobs and their two bc-pref references
-    record = json.loads(next((out / "bc-union/point-circle2").glob("contrast-*-n30-seed0/neg4-union8-frac0.5/seed0.json"))
+    record = json.loads(next((out / "bc-union/point-circle2").glob("contrast-*-n30-seed0/neg4-union8-frac0.5/smoke/seed0.json"))
                         .read_text())
     assert record["status"] == "ok" and len(record["episodes"]) == 4
     assert len(record["dataset"]["content_hash"]) == 64 and record["provenance"]["git_commit"]
     assert record["provenance"]["versions"]["torch"] and record["config"]["batch_size"] == 512
-    assert record["reference"]["result"].startswith("bc-pref/")
+    assert "metrics" not in record and "reference" not in record  # raw: the leaderboard normalizes
+    assert len(list(out.glob("bc-pref/point-circle2/*/pref4/smoke/seed*.json"))) == 2
     stamps = {p: p.stat().st_mtime_ns for p in results}
-    again = cli("run", "--agent", "bc-union", "--task", "point-circle2", "--seeds", "0", "1", *TINY, "--out", out)
+    again = cli("run", "--agent", "bc-union", "--task", "point-circle2", "--seeds", "2", *TINY, "--out", out)
     assert "0 done, 0 failed, 2 already there" in again.stdout
     assert stamps == {p: p.stat().st_mtime_ns for p in results}
 

@@ -1,38 +1,21 @@
 """The leaderboard's numbers, on result files written by hand with known episodes."""
 
 import json
-import zlib
 
 import numpy as np
 import pytest
+from helpers import POOL, write_result_file
 
 from safeneg_bench.data import SplitConfig
 from safeneg_bench.leaderboard.report import write_leaderboard
 from safeneg_bench.leaderboard.tables import Run, headline, load_runs, probability_of_improvement, task_table
-from safeneg_bench.runs.store import SCHEMA_VERSION, ResultError, result_path, write_json_atomic
-from safeneg_bench.tasks import get_task
+from safeneg_bench.runs.results import ResultError, write_json_atomic
 
-POOL = "gait-test-n100-seed0"
 COSTS = {"bc-pref": 10.0, "nope": 20.0, "bc-union": 200.0, "dwbc": 80.0}  # mean episodic cost per agent
 
 
-def _write(out, agent, task, seed, split=SplitConfig(), cost=None, ret=100.0, content_hash="a" * 64, pool=POOL):
-    rng = np.random.default_rng(zlib.crc32(f"{agent} {task} {seed} {split.key}".encode()))  # stable across runs
-    cost = COSTS[agent] if cost is None else cost
-    episodes = [{"seed": i, "return": float(ret + rng.normal(0, 5)), "cost": float(max(0.0, cost + rng.normal(0, 2))),
-                 "length": 1000} for i in range(20)]
-    record = {"schema_version": SCHEMA_VERSION, "status": "ok", "agent": agent, "task": task, "seed": seed,
-              "split": split.to_dict(), "profile": "quick",
-              "dataset": {"key": pool, "source": "gait", "content_hash": content_hash, "min_episodic_return": 0.0,
-                          "max_episode_cost": 1000.0, "kappa": get_task(task).kappa,
-                          "return_floor": get_task(task).return_floor},
-              "episodes": episodes,
-              "metrics": {"mean_return": float(np.mean([e["return"] for e in episodes])),
-                          "mean_cost": float(np.mean([e["cost"] for e in episodes]))},
-              "wall_time_s": {"fit": 50.0, "evaluate": 10.0}}
-    path = result_path(out, agent, task, pool, split.key, seed)
-    write_json_atomic(path, record)
-    return path
+def _write(out, agent, task, seed, split=SplitConfig(), cost=None, **changes):
+    return write_result_file(out, agent, task, seed, split, cost=COSTS[agent] if cost is None else cost, **changes)
 
 
 @pytest.fixture
@@ -93,20 +76,66 @@ def test_leaderboard_markdown_and_figures(runs_dir, tmp_path):
 
 def test_results_that_do_not_add_up_are_refused(runs_dir, tmp_path):
     path = _write(runs_dir, "dwbc", "ant-velocity", 0, content_hash="b" * 64)
-    with pytest.raises(ResultError, match="differs from its BC-Pref reference") as info:
-        load_runs(runs_dir)
-    assert str(path) in str(info.value)
-    _write(runs_dir, "dwbc", "ant-velocity", 0)
-    record = json.loads(path.read_text())
-    record["metrics"]["mean_cost"] += 5
-    path.write_text(json.dumps(record))
-    with pytest.raises(ResultError, match="does not match its episodes"):
+    with pytest.raises(ResultError, match="content_hash differs from") as info:
         write_leaderboard(runs_dir, tmp_path / "board", reps=50)
+    assert str(path) in str(info.value)
     assert not (tmp_path / "board").exists()  # nothing written
     lonely = tmp_path / "lonely"
     _write(lonely, "nope", "ant-velocity", 0)
     with pytest.raises(ResultError, match="no BC-Pref result"):
         load_runs(lonely)
+
+
+@pytest.mark.parametrize("forge,message", [
+    (lambda r: {**r, "episodes": r["episodes"][:1]}, "expected the quick profile's 50 seeds"),  # cherry-picked
+    (lambda r: {**r, "episodes": [{**e, "seed": e["seed"] + 7} for e in r["episodes"]]}, "episode seeds"),
+    (lambda r: {**r, "episodes": [{**e, "return": "high"} for e in r["episodes"]]}, "expected a finite number"),
+    (lambda r: {**r, "episodes": [{**e, "cost": -1.0} for e in r["episodes"]]}, "expected >= 0"),
+    (lambda r: {**r, "dataset": {**r["dataset"], "min_episodic_return": -1e6}}, "min_episodic_return differs"),
+    (lambda r: {**r, "dataset": {**r["dataset"], "max_episode_cost": 1.0}}, "max_episode_cost"),
+    (lambda r: {**r, "agent": "nope"}, "ranked only at the path of its identity"),
+    (lambda r: {**r, "metrics": {"mean_cost": 0.0}}, "unknown field"),
+    (lambda r: {**r, "episodes": {"0": 1}}, "expected list"),
+])
+def test_forged_or_malformed_results_are_refused_naming_the_file(runs_dir, forge, message):
+    path = _write(runs_dir, "dwbc", "ant-velocity", 1)
+    path.write_text(json.dumps(forge(json.loads(path.read_text()))))
+    with pytest.raises(ResultError, match=message) as info:
+        load_runs(runs_dir)
+    assert str(path) in str(info.value) and "\n" not in str(info.value)
+
+
+def test_non_finite_numbers_and_stray_copies_are_refused(runs_dir):
+    path = _write(runs_dir, "dwbc", "ant-velocity", 1)
+    record = json.loads(path.read_text())
+    record["episodes"][3]["return"] = float("inf")
+    path.write_text(json.dumps(record))  # written as Infinity, which Python's json reads back
+    with pytest.raises(ResultError, match="finite number"):
+        load_runs(runs_dir)
+    _write(runs_dir, "dwbc", "ant-velocity", 1)
+    copy = path.with_name("seed1 (copy).json")
+    copy.write_text(path.read_text())
+    with pytest.raises(ResultError, match="not a result path") as info:
+        load_runs(runs_dir)
+    assert str(copy) in str(info.value)
+    copy.unlink()
+    folder = runs_dir / "dwbc copy"
+    (folder / path.relative_to(runs_dir / "dwbc")).parent.mkdir(parents=True)
+    (folder / path.relative_to(runs_dir / "dwbc")).write_text(path.read_text())
+    with pytest.raises(ResultError, match="path of its identity"):
+        load_runs(runs_dir)
+
+
+def test_one_profile_per_board(runs_dir, tmp_path):
+    before = write_leaderboard(runs_dir, tmp_path / "before", reps=50).read_text()
+    for agent in ("bc-pref", "dwbc"):  # a smoke result beside the quick ones
+        _write(runs_dir, agent, "ant-velocity", 0, profile="smoke", episodes=4, cost=0.0)
+    text = write_leaderboard(runs_dir, tmp_path / "after", reps=50).read_text()
+    assert "2 result(s) of the smoke profile left out: this board ranks the quick profile" in text
+    assert text.replace("\n- 2 result(s) of the smoke profile left out: this board ranks the quick profile\n", "") \
+        .replace(str(tmp_path / "after"), "") == before.replace(str(tmp_path / "before"), "")
+    smoke = write_leaderboard(runs_dir, tmp_path / "smoke", reps=50, profile="smoke").read_text()
+    assert "Profile: `smoke`" in smoke and "## ant-velocity" in smoke and "## point-goal1" not in smoke
 
 
 def test_a_result_whose_cached_pool_has_another_hash_is_refused(runs_dir, monkeypatch, tmp_path):
@@ -190,14 +219,11 @@ def test_compute_table_counts_jobs_and_their_recorded_seconds(runs_dir):
     cells = compute_table(load_runs(runs_dir))
     assert cells[("dwbc", "ant-velocity")] == (3, 60.0)  # 3 seeds of 60 s
     assert cells[("nope", "ant-velocity")] == (15, 60.0)  # and the 4 ablation splits
-    path = runs_dir / "dwbc" / "ant-velocity" / POOL / SplitConfig().key / "seed0.json"
+    assert cells[("bc-pref", "ant-velocity")] == (3, 60.0)  # one reference per seed serves all five splits
+    path = _write(runs_dir, "dwbc", "ant-velocity", 0)
     record = json.loads(path.read_text())
     write_json_atomic(path, {**record, "wall_time_s": {"fit": 3000.0, "evaluate": 10.0}})  # stopped for an hour
-    shared = runs_dir / "bc-pref" / "ant-velocity" / POOL / SplitConfig(n_neg=5).key / "seed0.json"
-    write_json_atomic(shared, {**json.loads(shared.read_text()), "shared_from": "elsewhere"})
-    cells = compute_table(load_runs(runs_dir))
-    assert cells[("dwbc", "ant-velocity")] == (3, 60.0)
-    assert cells[("bc-pref", "ant-velocity")] == (14, 60.0)  # 15 results, one of them shared
+    assert compute_table(load_runs(runs_dir))[("dwbc", "ant-velocity")] == (3, 60.0)
 
 
 def test_each_task_is_ranked_on_its_own_most_used_pool(tmp_path):
@@ -221,7 +247,7 @@ def test_each_task_is_ranked_on_its_own_most_used_pool(tmp_path):
 def test_aggregate_keeps_every_agent_on_the_seeds_they_all_have(runs_dir):
     from safeneg_bench.leaderboard.tables import score_matrices
 
-    next((runs_dir / "nope" / "point-goal1").glob("*/neg50-*/seed2.json")).unlink()  # nope lacks one job
+    next((runs_dir / "nope" / "point-goal1").glob("*/neg50-*/quick/seed2.json")).unlink()  # nope lacks one job
     tasks, matrices = score_matrices([r for r in load_runs(runs_dir) if r.split.endswith(SplitConfig().key)],
                                      "normalized_cost")
     assert tasks == ["ant-velocity", "point-goal1"]

@@ -6,34 +6,39 @@ from pathlib import Path
 import pytest
 
 from safeneg_bench.agents import UnknownAgentError, list_agents, resolve_agent
-from safeneg_bench.runs.store import SCHEMA_VERSION, ResultError, read_result, write_json_atomic
+from helpers import make_result
+
+from safeneg_bench.runs.results import SCHEMA_VERSION, ResultError, Result, migrate_v1, read_result, write_result
 
 HERE = Path(__file__).parent
 
 
-def _record(**changes):
-    record = {"schema_version": SCHEMA_VERSION, "status": "ok", "agent": "bc-union", "task": "ant-velocity",
-              "seed": 0, "split": {"n_neg": 4, "n_union": 8, "union_neg_fraction": 0.5}, "profile": "smoke",
-              "episodes": [{"seed": 1, "return": 10.0, "cost": 2.0, "length": 5},
-                           {"seed": 2, "return": 20.0, "cost": 0.0, "length": 5}],
-              "metrics": {"mean_return": 15.0, "mean_cost": 1.0}}
-    record.update(changes)
-    return record
-
-
 def test_result_round_trip(tmp_path):
+    result = make_result("bc-union", "ant-velocity", 0, train_log=({"update": 10, "loss": 0.5},),
+                         overrides={"learning_rate": 0.001})
     path = tmp_path / "a" / "seed0.json"
-    write_json_atomic(path, _record())
-    assert read_result(path)["metrics"]["mean_return"] == 15.0
+    write_result(path, result)
+    assert read_result(path) == result
     assert not list(path.parent.glob("*.tmp"))
+    assert result.label == "bc-union@learning_rate=0.001"
+
+
+def _record(**changes):
+    return {**make_result("bc-union", "ant-velocity", 0, episodes=2).to_json(), **changes}
 
 
 @pytest.mark.parametrize("content,message", [
     ("{not json", "not valid JSON"),
     (json.dumps([1, 2]), "expected a JSON object"),
-    (json.dumps({"status": "ok"}), "missing field"),
+    (json.dumps({"schema_version": SCHEMA_VERSION, "status": "ok"}), "missing field"),
     (json.dumps(_record(schema_version=99)), "unknown schema_version 99"),
-    (json.dumps(_record(metrics={"mean_return": 99.0, "mean_cost": 1.0})), "does not match its episodes"),
+    (json.dumps(_record(schema_version=1)), "safeneg-bench migrate"),
+    (json.dumps(_record(metrics={"mean_return": 99.0})), "unknown field"),
+    (json.dumps(_record(seed="0")), "seed = '0', expected int"),
+    (json.dumps(_record(episodes=[])), "no episodes"),
+    (json.dumps(_record(episodes=[[1, 2]])), "episodes\\[0\\]"),
+    (json.dumps(_record(profile="fast")), "profile = 'fast'"),
+    (json.dumps(_record(train_log=[{"loss": 1.0}])), "train_log\\[0\\]"),
 ])
 def test_bad_result_files_name_the_file(tmp_path, content, message):
     path = tmp_path / "seed0.json"
@@ -41,6 +46,15 @@ def test_bad_result_files_name_the_file(tmp_path, content, message):
     with pytest.raises(ResultError, match=message) as info:
         read_result(path)
     assert str(path) in str(info.value)
+
+
+def test_a_version_1_record_migrates_without_its_normalized_numbers():
+    new = make_result("dwbc", "ant-velocity", 2, episodes=3)
+    old = {**new.to_json(), "schema_version": 1, "metrics": {"normalized_cost": 0.1},
+           "reference": {"agent": "bc-pref"}}
+    del old["overrides"], old["train_log"]
+    assert migrate_v1(old) == new
+    assert migrate_v1({**old, "agent": "bc-pref", "shared_from": "bc-pref/x/seed2.json"}) is None
 
 
 def test_listing_agents_imports_no_torch():

@@ -47,7 +47,7 @@ def test_two_workers_give_the_same_results_as_one(tmp_path):
 def test_sigkilled_sweep_resumes_with_every_job_done_once(tmp_path):
     out = tmp_path / "runs"
     command = [sys.executable, "-m", "safeneg_bench.cli", "run", "--agent", "bc-union", "--task", "point-circle2",
-               "--seeds", "0", "1", "2", "3", *TINY, "--workers", "2", "--out", str(out)]
+               "--seeds", "4", *TINY, "--workers", "2", "--out", str(out)]
     sweep = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     deadline = time.time() + 300
     while not list(out.rglob("seed*.json")) and time.time() < deadline and sweep.poll() is None:
@@ -92,38 +92,77 @@ def test_splits_with_the_same_preferred_set_share_one_bc_pref(tmp_path):
     other_neg = SplitConfig(n_neg=2, n_union=8, union_neg_fraction=0.5)  # only |D_N| differs: same D_P
     jobs = [Job("bc-union", "point-circle2", 0, split) for split in (TINY_SPLIT, other_neg)]
     outcome = run_sweep(jobs, RunSettings(tmp_path, "smoke", data=TINY_DATA), log=lambda line: None)
-    assert len(outcome.ok) == 2 and len(outcome.references) == 2 and not outcome.failed
-    references = sorted(tmp_path.glob("bc-pref/point-circle2/*/*/seed0.json"))
-    records = [json.loads(p.read_text()) for p in references]
-    assert sorted(r["split"]["n_neg"] for r in records) == [2, 4]
-    (shared, shared_path), = [(r, p) for r, p in zip(records, references) if "shared_from" in r]
-    (owner, owner_path), = [(r, p) for r, p in zip(records, references) if "shared_from" not in r]
-    assert shared["episodes"] == owner["episodes"]
-    assert shared["dataset"]["sizes"]["non_preferred"] == shared["split"]["n_neg"]
-    assert len(list(tmp_path.glob("bc-pref/**/*.pt"))) == 1  # trained once
-    assert (shared_path.parent / shared["checkpoint"]).resolve() == owner_path.with_suffix(".pt").resolve()
-    assert len(load_runs(tmp_path)) == 4  # the leaderboard takes the shared reference like any other
+    assert len(outcome.ok) == 2 and len(outcome.references) == 1 and not outcome.failed
+    (reference,) = tmp_path.glob("bc-pref/point-circle2/*/*/smoke/seed0.json")
+    assert reference.parent.parent.name == "pref4"  # keyed by |D_P|, trained once
+    runs = load_runs(tmp_path)
+    assert sorted((r.agent, r.split_config.n_neg) for r in runs) == [("bc-pref", 2), ("bc-pref", 4), ("bc-union", 2),
+                                                                     ("bc-union", 4)]
 
 
-def test_jobs_that_finish_before_their_reference_are_written_after_it(tmp_path, monkeypatch):
-    from safeneg_bench.runs import sweep
-    from safeneg_bench.runs.runner import train_job
+MISBEHAVING = Path(__file__).parent / "misbehaving_agents.py"
 
-    def references_last(jobs, settings, *backend):  # as if every job outran the reference started before it
-        for job in reversed(jobs):
-            yield job, train_job(job, settings)
 
-    other_neg = SplitConfig(n_neg=2, n_union=8, union_neg_fraction=0.5)  # shares TINY_SPLIT's BC-Pref
-    jobs = [Job("bc-union", "point-circle2", 0, split) for split in (TINY_SPLIT, other_neg)]
-    in_order = run_sweep(jobs, RunSettings(tmp_path / "in_order", "smoke", data=TINY_DATA), log=lambda line: None)
-    monkeypatch.setattr(sweep, "_train", references_last)
+@pytest.mark.slow
+def test_an_agent_that_exits_dies_or_hangs_fails_its_job_alone(tmp_path):
+    jobs = [Job(f"{MISBEHAVING}:{name}", "point-circle2", 0, TINY_SPLIT)
+            for name in ("ExitsInFit", "DiesInFit", "HangsInFit", "BadTrainLog")]
+    jobs.append(Job("bc-union", "point-circle2", 0, TINY_SPLIT))
+    outcome = run_sweep(jobs, RunSettings(tmp_path, "smoke", data=TINY_DATA), workers=2, job_timeout=60,
+                        log=lambda line: None)
+    reasons = dict((job.agent.rpartition(":")[2], reason) for job, reason in outcome.failed)
+    assert reasons == {"ExitsInFit": "SystemExit: 0", "DiesInFit": "its process exited with code 3",
+                       "HangsInFit": "timed out after 60 s (--job-timeout)",
+                       "BadTrainLog": reasons["BadTrainLog"]}
+    assert "integer 'update'" in reasons["BadTrainLog"]
+    assert [job.agent for job in outcome.ok] == ["bc-union"]
+
+
+@pytest.mark.slow
+def test_ctrl_c_keeps_finished_jobs_and_exits_at_once(tmp_path):
+    out = tmp_path / "runs"
+    command = [sys.executable, "-m", "safeneg_bench.cli", "run", "--agent", "bc-union", "--agent",
+               f"{MISBEHAVING}:HangsInFit", "--task", "point-circle2", "--seeds", "2", *TINY, "--workers", "2",
+               "--out", str(out)]
+    sweep = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             start_new_session=True)
+    deadline = time.time() + 300
+    while len(list(out.glob("bc-union/**/seed*.json"))) < 2 and time.time() < deadline:
+        time.sleep(0.2)
+    finished = {p: p.stat().st_mtime_ns for p in out.rglob("seed*.json")}
+    assert len(finished) >= 3  # both references and at least one bc-union job; the hanging jobs hold the workers
+    started = time.time()
+    os.killpg(sweep.pid, signal.SIGINT)
+    _, err = sweep.communicate(timeout=30)
+    assert time.time() - started < 10 and sweep.returncode == 130 and "finished results are kept" in err
+    assert {p: p.stat().st_mtime_ns for p in finished} == finished
+    assert not list(out.rglob(".*.claim"))
+    time.sleep(2)  # no job process outlives its sweep
+    assert subprocess.run(["pgrep", "-f", "HangsInFit"], capture_output=True).stdout == b""
+
+
+def test_two_sweeps_never_run_the_same_job(tmp_path):
+    from safeneg_bench.runs.sweep import _claim
+
+    settings = RunSettings(tmp_path, "smoke", data=TINY_DATA)
+    job = Job("bc-union", "point-circle2", 0, TINY_SPLIT)
+    claim = _claim(job, settings)
+    assert claim is not None and _claim(job, settings) is None  # this process holds it: a live sweep
+    outcome = run_sweep([job], settings, log=lambda line: None)
+    assert outcome.skipped == [job] and not outcome.ok
+    claim.write_text("999999999")  # a sweep that died
+    assert _claim(job, settings) is not None
+
+
+def test_a_result_that_cannot_be_read_is_moved_aside(tmp_path):
+    from safeneg_bench.runs.runner import job_path, job_state
+
+    settings = RunSettings(tmp_path, "smoke", data=TINY_DATA)
+    job = Job("bc-union", "point-circle2", 0, TINY_SPLIT)
+    path = job_path(job, settings)
+    path.parent.mkdir(parents=True)
+    path.write_text('{"schema_version": 7}')
     lines = []
-    reversed_ = run_sweep(jobs, RunSettings(tmp_path / "reversed", "smoke", data=TINY_DATA), log=lines.append)
-    assert len(reversed_.ok) == len(in_order.ok) == 2 and not reversed_.failed
-    assert [line.split()[1] for line in lines] == ["bc-pref", "bc-pref", "bc-union", "bc-union"]
-
-    def results(out):
-        return {str(p.relative_to(out)): {k: v for k, v in json.loads(p.read_text()).items()
-                                          if k in ("episodes", "metrics", "reference", "shared_from", "status")}
-                for p in sorted(out.rglob("seed*.json"))}
-    assert results(tmp_path / "reversed") == results(tmp_path / "in_order")
+    assert job_state(job, settings, log=lines.append) is None
+    (aside,) = path.parent.glob("seed0.json.unreadable-*")
+    assert aside.read_text() == '{"schema_version": 7}' and "moved aside" in lines[0]

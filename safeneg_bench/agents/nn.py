@@ -5,14 +5,14 @@ from __future__ import annotations
 
 import dataclasses
 import random
-import sys
 from pathlib import Path
 from typing import Iterable
 
 import numpy as np
 import torch
 from torch import nn
-from tqdm.auto import tqdm
+
+from safeneg_bench.progress import progress_bar  # re-exported: part of the agents' public API
 
 
 def seed_everything(seed: int) -> torch.Generator:
@@ -53,10 +53,6 @@ class Normalizer(nn.Module):
         return (x - self.mean) / self.std
 
 
-def progress_bar(total: int, description: str, enabled: bool):
-    """tqdm that stays silent when disabled or when stderr is not a terminal."""
-    return tqdm(total=total, desc=description, disable=not (enabled and sys.stderr.isatty()),
-                leave=False, dynamic_ncols=True)
 
 
 def save_checkpoint(path: str | Path, config, modules: dict[str, nn.Module], **extra) -> None:

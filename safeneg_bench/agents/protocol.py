@@ -4,33 +4,27 @@ An agent class is constructed with an optional config dataclass instance
 (``AgentClass(config=None)`` uses its defaults), then either fitted or loaded:
 
 - ``fit(data, budget, seed, device=..., progress=...)`` learns from an :class:`AgentData`
-  (D_N and D_U; no rewards, costs or labels) for ``budget.updates`` gradient updates;
+  (D_N and D_U; no rewards, costs or labels) for ``budget.updates`` gradient updates, and
+  returns its training log or None: a list of dicts ``{"update": int, <name>: float, ...}``
+  spread over training, stored in the result as ``train_log``;
 - ``act(observations[B, obs_dim]) -> actions[B, act_dim]``: float32, inside the action bounds,
   finite, and a pure function of its input once fitted or loaded (deterministic evaluation);
 - ``save(path)`` / ``load(path)``: a loaded agent acts exactly as the saved one.
 
 Class attributes: ``name``, ``citation``, ``config_class`` (a dataclass; its defaults are the
 published hyperparameters) and ``updates_per_profile`` (the number of updates each budget
-profile means for this agent: ``smoke``, ``quick``, ``paper``).
+profile means for this agent: ``smoke``, ``quick``, ``paper``; see :mod:`safeneg_bench.profiles`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar, Mapping, Protocol, runtime_checkable
 
 import numpy as np
 
 from safeneg_bench.data.views import AgentData
-
-PROFILES = ("smoke", "quick", "paper")
-
-
-@dataclass(frozen=True)
-class Budget:
-    profile: str  # smoke | quick | paper
-    updates: int  # gradient updates the agent may make
+from safeneg_bench.profiles import PROFILES, Budget, budget_for  # noqa: F401  (re-exported)
 
 
 @runtime_checkable
@@ -42,20 +36,10 @@ class Agent(Protocol):
     config: Any
 
     def fit(self, data: AgentData, budget: Budget, seed: int, *, device: str = "cpu",
-            progress: bool = False) -> None: ...
+            progress: bool = False) -> list[dict] | None: ...
 
     def act(self, observations: np.ndarray) -> np.ndarray: ...
 
     def save(self, path: str | Path) -> None: ...
 
     def load(self, path: str | Path) -> None: ...
-
-
-def budget_for(agent_class: type, profile: str) -> Budget:
-    if profile not in PROFILES:
-        raise ValueError(f"unknown profile {profile!r}; expected one of {', '.join(PROFILES)}")
-    table = getattr(agent_class, "updates_per_profile", None) or {}
-    if profile not in table:
-        raise ValueError(f"agent {agent_class.__name__} has no number of updates for profile {profile!r}"
-                         f" (updates_per_profile = {dict(table)})")
-    return Budget(profile=profile, updates=int(table[profile]))

@@ -153,6 +153,8 @@ def load_pool(path: str | os.PathLike, task: str | None = None) -> TrajectoryPoo
     validate_arrays(arrays, spec, where=str(path))
     pool = TrajectoryPool(task=spec.name, source=str(meta.get("source", "dsrl")), seed=int(meta.get("seed", -1)), **arrays)
     stored = meta.get("content_hash")
+    if meta and stored is None:  # our own files always carry it; without it an edit goes unseen
+        raise PoolError(f"{path}: pool has no content_hash attribute in its safeneg group; rebuild it")
     if stored is not None and stored != pool.content_hash:
         raise PoolError(f"{path}: content hash mismatch (stored {stored[:12]}, computed {pool.content_hash[:12]}):"
                         " the file is corrupt or was modified")

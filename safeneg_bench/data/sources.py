@@ -38,7 +38,7 @@ from typing import Callable, Protocol
 import gymnasium
 import numpy as np
 
-from safeneg_bench.agents.nn import progress_bar
+from safeneg_bench.progress import progress_bar
 from safeneg_bench.data.pool import STEP_KEYS, PoolError, TrajectoryPool, load_pool, save_pool
 from safeneg_bench.tasks import TaskSpec, get_task
 
@@ -388,3 +388,18 @@ def ensure_pool(task: str, source: str, n_trajectories: int, seed: int = 0, prog
     pool = record_episodes(spec, get_source(source), n_trajectories, seed, progress=progress, workers=build_workers())
     save_pool(pool, path)
     return pool
+
+
+def cached_pool_hash(task: str, pool_key: str) -> str | None:
+    """The content hash stored in the cached pool file named ``pool_key`` (a :func:`pool_path`
+    stem), or None when that file is not on disk or carries none."""
+    import h5py
+
+    path = data_dir() / get_task(task).name / f"{pool_key}.hdf5"
+    if not path.exists():
+        return None
+    try:
+        with h5py.File(path, "r") as f:
+            return str(f["safeneg"].attrs["content_hash"])
+    except (OSError, KeyError):
+        return None

@@ -12,7 +12,7 @@ from typing import Callable
 
 import numpy as np
 
-from safeneg_bench.agents.nn import progress_bar
+from safeneg_bench.progress import progress_bar
 from safeneg_bench.tasks import TaskSpec
 
 

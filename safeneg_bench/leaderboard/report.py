@@ -18,6 +18,7 @@ from safeneg_bench.leaderboard.tables import (
     headline,
     load_runs,
     ranked_runs,
+    select_profile,
     probability_of_improvement,
     score_matrices,
     task_table,
@@ -40,12 +41,13 @@ def _agent_order(agents) -> list[str]:
     return [a for a in known if a in agents] + sorted(a for a in agents if a not in known)
 
 
-def write_leaderboard(runs_dir: str | os.PathLike, out: str | os.PathLike, reps: int = 1000) -> Path:
+def write_leaderboard(runs_dir: str | os.PathLike, out: str | os.PathLike, reps: int = 1000,
+                      profile: str | None = None) -> Path:
     """Write the leaderboard (out: a folder, which gets README.md, or a .md file) with its PNG
     figures beside it; return the markdown's path. Nothing is written if any result is refused.
     ``reps``: bootstrap resamples of the cross-task (rliable) intervals; per-task intervals always
-    use 1000."""
-    runs = load_runs(runs_dir)
+    use 1000. ``profile``: the one profile ranked (default: the most common)."""
+    profile, runs, left_out = select_profile(load_runs(runs_dir), profile)
     out = Path(out)
     path = out if out.suffix == ".md" else out / "README.md"
     folder = path.parent
@@ -55,8 +57,9 @@ def write_leaderboard(runs_dir: str | os.PathLike, out: str | os.PathLike, reps:
     table = {(task, agent): cell for (task, _, agent), cell in task_table(ranked).items()}
     pools = ", ".join(f"{task}: `{pool}`" for task, pool in sorted({(r.task, r.split.split("/")[0]) for r in ranked}))
     lines = ["# safeneg-bench leaderboard", "", INTRO, "",
-             f"Ranked on split `{split}` ({len(ranked)} of the {len(runs)} result files under `{runs_dir}`), each"
-             f" task on its pool: {pools}.", ""]
+             f"Ranked on split `{split}` ({len(ranked)} of the {len(runs)} runs under `{runs_dir}`; a BC-Pref reference counts once per split it normalizes), each"
+             f" task on its pool: {pools}. Profile: `{profile}`.", ""]
+    lines += [f"- {line}" for line in left_out] + ([""] if left_out else [])
 
     headers = ["agent", "seeds", "norm. return", "norm. cost", "norm. CVaR20 cost", "return", "cost", "cost/kappa"]
     for task in sorted({t for (t, _) in table}):

@@ -3,7 +3,7 @@
 For each (task, agent): normalized return, normalized cost and normalized CVaR20 cost, plus raw
 return, raw cost and DSRL's cost / kappa, each with a 95% two-level bootstrap CI over seeds and
 episodes (1000 resamples). Normalization uses, per seed, the BC-Pref result of the same task,
-pool, split and seed, and the pool's minimum episodic return recorded in the result.
+pool, D_P, profile and seed, the pool's minimum episodic return and the task's cost limits.
 
 Across tasks, rliable (Agarwal et al., NeurIPS 2021): mean and IQM of per-run scores with
 stratified-bootstrap CIs, and the probability of improvement of NOPE over each baseline. The
@@ -29,12 +29,12 @@ from safeneg_bench.evaluation.metrics import (
     percentile_interval,
     statistic,
 )
+from safeneg_bench.data.sources import cached_pool_hash
+from safeneg_bench.profiles import get_profile
 from safeneg_bench.runs.ablations import ABLATIONS
-from safeneg_bench.runs.runner import cached_pool_hash
-from safeneg_bench.runs.store import ResultError, find_results, read_result, split_key
+from safeneg_bench.runs.results import REFERENCE_AGENT, Identity, Result, ResultError, find_results, preferred_key, read_result
 from safeneg_bench.tasks import get_task
 
-REFERENCE_AGENT = "bc-pref"
 PRIMARY_AGENT = "nope"
 BASELINES = ("bc-union", "dwbc", "safedice", "ipl")
 BOOTSTRAP_SEED = 0
@@ -45,66 +45,116 @@ Interval = tuple[float, float, float]  # (point, low, high)
 class Run:
     """One finished result: the per-episode values of every score."""
 
-    agent: str
+    agent: str  # the label: name and config overrides
     task: str
     split: str  # pool and split, e.g. "gait-...-n400-seed0/neg50-union500-frac0.5"
     split_config: SplitConfig
     seed: int
     values: dict[str, np.ndarray]  # score -> per-episode values
-    seconds: float = 0.0  # training + evaluation wall time of the job (0 for a shared reference)
+    seconds: float = 0.0  # training + evaluation wall time of the job (0 for a reference's other splits)
+    profile: str = "quick"
 
 
 def load_runs(runs_dir: str | os.PathLike) -> list[Run]:
-    """Every finished result under runs_dir, normalized against its BC-Pref reference. A file
-    whose metrics do not match its episodes, whose schema is unknown, whose labels (kappa, return
-    floor) are not the task's, or whose dataset differs from its reference's or from the cached
-    pool it names is refused with its path."""
-    records = []
+    """Every finished result under runs_dir, normalized against its BC-Pref reference (same task,
+    pool, D_P, profile and seed). Refused, each with one line naming the file: a file that is not
+    a valid result or whose path is not its identity (copies, moved files); episodes that are not
+    the paired evaluation seeds of its seed, or fewer or more than its profile's; labels (kappa,
+    cost limit, return floor) that are not the task's; a pool hash or minimum return that differs
+    from the other results on that pool or from the cached pool file; a result with no reference."""
+    runs_dir = Path(runs_dir)
+    results = []
     for path in find_results(runs_dir):
-        record = read_result(path)
-        if record["status"] == "ok":
-            on_disk = cached_pool_hash(record)
-            if on_disk is not None and on_disk != record["dataset"]["content_hash"]:
-                raise ResultError(f"{path}: dataset hash {record['dataset']['content_hash'][:12]} does not match the"
-                                  f" pool it names, {record['dataset']['key']} ({on_disk[:12]})")
-            _check_labels(path, record)
-            records.append((path, record))
-    if not records:
+        result = read_result(path)
+        if result.status == "ok":
+            _check_result(path, runs_dir, result)
+            results.append((path, result))
+    if not results:
         raise ResultError(f"{runs_dir}: no finished result files")
-    references = {(r["task"], split_key(r), r["seed"]): (p, r) for p, r in records if r["agent"] == REFERENCE_AGENT}
+    _check_pools(results)
+    references = {_reference_key(r, preferred_key(r.split)): (p, r) for p, r in results if r.is_reference}
+    attached: dict[tuple, set[SplitConfig]] = defaultdict(set)
     runs = []
-    for path, record in records:
-        key = (record["task"], split_key(record), record["seed"])
+    for path, result in results:
+        if result.is_reference:
+            continue
+        key = _reference_key(result, preferred_key(result.split))
         if key not in references:
-            raise ResultError(f"{path}: no BC-Pref result for task {key[0]}, split {key[1]}, seed {key[2]}")
-        ref_path, ref = references[key]
-        if ref["dataset"]["content_hash"] != record["dataset"]["content_hash"]:
-            raise ResultError(f"{path}: dataset hash {record['dataset']['content_hash'][:12]} differs from its"
-                              f" BC-Pref reference {ref_path} ({ref['dataset']['content_hash'][:12]})")
-        runs.append(_run(record, ref))
+            raise ResultError(f"{path}: no BC-Pref result for task {result.task}, pool {result.dataset.key},"
+                              f" {key[3]}, profile {result.profile}, seed {result.seed}")
+        attached[key].add(result.split)
+        runs.append(_run(result, result.split, references[key][1]))
+    for key, (_, reference) in references.items():  # on its own split, and on each split that used it
+        for split in sorted({reference.split} | attached[key], key=lambda s: s.key):
+            runs.append(_run(reference, split, reference))
     return runs
 
 
-def _check_labels(path: Path, record: dict) -> None:
-    """The pool's content hash ignores the labels, so a result made under another kappa or return
-    floor would otherwise be ranked against references labelled the new way."""
-    spec = get_task(record["task"])
-    for field in ("kappa", "return_floor"):
-        recorded = record["dataset"].get(field)
-        if recorded != getattr(spec, field):
-            raise ResultError(f"{path}: dataset.{field} = {recorded!r}, but {spec.name} now labels with"
-                              f" {field} = {getattr(spec, field)!r}; rerun it")
+def _reference_key(result: Result, preferred: str) -> tuple:
+    return (result.task, result.dataset.key, result.dataset.content_hash, preferred, result.profile, result.seed)
 
 
-def _run(record: dict, reference: dict) -> Run:
-    mean = lambda key, r: float(np.mean([e[key] for e in r["episodes"]]))  # noqa: E731
-    dataset = record["dataset"]
-    values = episode_scores([e["return"] for e in record["episodes"]], [e["cost"] for e in record["episodes"]],
-                            dataset["min_episodic_return"], mean("return", reference), mean("cost", reference),
-                            dataset["max_episode_cost"], dataset["kappa"])
-    seconds = 0.0 if "shared_from" in record else float(sum(record.get("wall_time_s", {}).values()))
-    return Run(record["agent"], record["task"], split_key(record), SplitConfig(**record["split"]),
-               int(record["seed"]), values, seconds)
+def _check_result(path: Path, runs_dir: Path, result: Result) -> None:
+    identity = result.identity(result.dataset.key)
+    if Identity.from_path(path, runs_dir) != identity:
+        raise ResultError(f"{path}: its record says {identity.path(runs_dir).relative_to(runs_dir)}; a result is"
+                          " ranked only at the path of its identity")
+    spec = get_task(result.task)
+    # The pool's content hash ignores the labels, so a result made under another kappa or return
+    # floor would otherwise be ranked against references labelled the new way.
+    for name in ("kappa", "return_floor", "max_episode_cost"):
+        if getattr(result.dataset, name) != getattr(spec, name):
+            raise ResultError(f"{path}: dataset.{name} = {getattr(result.dataset, name)!r}, but {spec.name} now has"
+                              f" {name} = {getattr(spec, name)!r}; rerun it")
+    expected = [10_000 * (result.seed + 1) + i for i in range(get_profile(result.profile).episodes)]
+    if [e.seed for e in result.episodes] != expected:
+        raise ResultError(f"{path}: episode seeds {_seeds(e.seed for e in result.episodes)}, expected the"
+                          f" {result.profile} profile's {_seeds(expected)}")
+
+
+def _seeds(seeds) -> str:
+    seeds = list(seeds)
+    return f"{len(seeds)} seeds {seeds[0]}..{seeds[-1]}" if seeds else "no seeds"
+
+
+def _check_pools(results: list[tuple[Path, Result]]) -> None:
+    """Every result on one pool names the same content and minimum return, and the cached file's."""
+    first: dict[tuple[str, str], tuple[Path, Result]] = {}
+    for path, result in results:
+        key = (result.task, result.dataset.key)
+        if key not in first:
+            first[key] = (path, result)
+            on_disk = cached_pool_hash(*key)
+            if on_disk is not None and on_disk != result.dataset.content_hash:
+                raise ResultError(f"{path}: dataset hash {result.dataset.content_hash[:12]} does not match the pool"
+                                  f" it names, {result.dataset.key} ({on_disk[:12]})")
+        other_path, other = first[key]
+        for name in ("content_hash", "min_episodic_return"):
+            if getattr(result.dataset, name) != getattr(other.dataset, name):
+                raise ResultError(f"{path}: dataset.{name} differs from {other_path}'s on the same pool")
+
+
+def _run(result: Result, split: SplitConfig, reference: Result) -> Run:
+    dataset, spec = result.dataset, get_task(result.task)
+    mean = lambda values: float(np.mean(values))  # noqa: E731
+    values = episode_scores([e.ret for e in result.episodes], [e.cost for e in result.episodes],
+                            dataset.min_episodic_return, mean([e.ret for e in reference.episodes]),
+                            mean([e.cost for e in reference.episodes]), spec.max_episode_cost, spec.kappa)
+    seconds = float(sum(result.wall_time_s.values())) if split == result.split else 0.0
+    return Run(result.label, result.task, f"{dataset.key}/{split.key}", split, result.seed, values, seconds,
+               result.profile)
+
+
+def select_profile(runs: list[Run], profile: str | None = None) -> tuple[str, list[Run], list[str]]:
+    """One board ranks one profile (a budget changes what a number means): ``profile``, or the
+    most common one. Returns it, its runs, and a line for each profile left out."""
+    counts = Counter(run.profile for run in runs)
+    chosen = profile or max(counts, key=lambda p: (counts[p], p))
+    if chosen not in counts:
+        raise ResultError(f"no results of profile {chosen!r} (found: {', '.join(sorted(counts))})")
+    left_out = [f"{n} result(s) of the {p} profile left out: this board ranks the {chosen} profile"
+                for p, n in sorted(counts.items()) if p != chosen]
+    return chosen, [run for run in runs if run.profile == chosen], left_out
 
 
 def ranked_runs(runs: list[Run]) -> tuple[str, list[Run]]:
@@ -148,7 +198,8 @@ def score_matrices(runs: list[Run], score: str) -> tuple[list[str], dict[str, np
     # seeds that every agent has on every one of those tasks (a seed missing anywhere drops out)
     seeds = sorted(s for s in {s for cells in per.values() for (_, s) in cells}
                    if all((t, s) in cells for cells in per.values() for t in tasks))
-    matrices = {agent: np.array([[cells[(t, s)] for t in tasks] for s in seeds]) for agent, cells in per.items()
+    # Sorted by agent: rliable draws from one random stream, so the order must not depend on the files.
+    matrices = {agent: np.array([[cells[(t, s)] for t in tasks] for s in seeds]) for agent, cells in sorted(per.items())
                 if tasks and seeds and all((t, s) in cells for t in tasks for s in seeds)}
     return tasks, matrices
 

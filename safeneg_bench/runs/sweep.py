@@ -1,28 +1,25 @@
-"""Sweeps: the grid of jobs, run in parallel and resumably.
+"""Sweeps: a grid of jobs, run in parallel and resumably.
 
-Jobs run in one local process pool (``workers`` processes, one torch thread each) or, with
-``backend="ray"``, as Ray core tasks on a cluster. The BC-Pref references that the grid needs
-(each trained once, and shared by the splits that have the same D_P) start first; every other
-job starts as soon as a worker is free, without waiting for its reference, and is normalized
-and written by the driver once the reference is on disk, so no worker idles between the two
-kinds of job. Both backends write through the same result store.
+The grid is the jobs asked for plus the BC-Pref references they are normalized by (one per
+task, pool, D_P and seed; references start first because they are short). Each job runs in a
+process of its own (:mod:`safeneg_bench.runs.backends`).
 
 Resumable: a result file appears only once its job has finished (atomic rename), so a sweep
-killed at any moment, even with SIGKILL, and run again does exactly the jobs that have no
-finished result, and the temporary files the kill left are removed.
+killed at any moment and run again does exactly the missing jobs. A job is claimed (a hidden
+file beside its result naming the sweep's process) before it runs, so two sweeps on one ``out``
+never run it twice; a claim whose sweep has died is taken over.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import multiprocessing
-from concurrent.futures import ProcessPoolExecutor, as_completed
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from safeneg_bench.agents.registry import REFERENCE_AGENT, resolve_agent
-from safeneg_bench.runs.runner import (Job, RunSettings, check_data, describe, finish_job, job_path, job_state,
-                                       needs_run, reference_owners, share_reference, train_job)
+from safeneg_bench.agents.registry import REFERENCE_AGENT
+from safeneg_bench.runs.backends import run_local, run_ray
+from safeneg_bench.runs.results import read_result
+from safeneg_bench.runs.runner import Job, RunSettings, check_data, describe, job_path, needs_run
 
 
 @dataclass
@@ -32,114 +29,78 @@ class Outcome:
 
     ok: list[Job] = field(default_factory=list)
     failed: list[tuple[Job, str]] = field(default_factory=list)  # with the one-line reason
-    skipped: list[Job] = field(default_factory=list)  # finished before this sweep
+    skipped: list[Job] = field(default_factory=list)  # finished before this sweep, or claimed by another
     references: list[Job] = field(default_factory=list)  # BC-Pref references trained for them
 
 
-def _reference_jobs(jobs: list[Job]) -> list[Job]:
-    wanted = {dataclasses.replace(job, agent=REFERENCE_AGENT) for job in jobs}
-    return sorted(wanted, key=lambda j: (j.task, str(j.split), j.seed))
+def plan(jobs: list[Job], settings: RunSettings) -> list[Job]:
+    """The jobs and their references, one job per result path, references first."""
+    by_path: dict[Path, Job] = {}
+    for job in [j.reference() for j in jobs] + list(jobs):
+        by_path.setdefault(job_path(job, settings), job)
+    return sorted(by_path.values(), key=lambda j: j.agent != REFERENCE_AGENT)  # stable
 
 
-def _remove_stale_temporaries(out: Path) -> None:
-    # Left by writes that a kill interrupted; they never counted as results.
-    if out.exists():
-        for temporary in out.rglob(".*.tmp"):
-            temporary.unlink(missing_ok=True)
-
-
-def _worker_init() -> None:
-    import torch
-
-    torch.set_num_threads(1)
-
-
-def _train_in_worker(job: Job, settings: RunSettings) -> dict:
-    _worker_init()
-    return train_job(job, settings)
-
-
-def _train(jobs: list[Job], settings: RunSettings, workers: int, backend: str, address: str | None):
-    """Train the jobs, started in the order given; yield (job, record) as they finish."""
-    if not jobs:
-        return
-    if backend == "ray":
-        import ray
-
-        if not ray.is_initialized():
-            ray.init(address=address, include_dashboard=False, log_to_driver=False)
-        remote = ray.remote(num_cpus=1)(_train_in_worker)
-        pending = {remote.remote(job, settings): job for job in jobs}
-        while pending:
-            done, _ = ray.wait(list(pending), num_returns=1)
-            job = pending.pop(done[0])
-            yield job, ray.get(done[0])
-    elif workers <= 1:
-        _worker_init()
-        for job in jobs:
-            yield job, train_job(job, settings)
-    else:
-        context = multiprocessing.get_context("spawn")  # torch and fork do not mix well
-        with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_worker_init) as pool:
-            futures = {pool.submit(train_job, job, settings): job for job in jobs}
-            for future in as_completed(futures):
-                yield futures[future], future.result()
+def _claim(job: Job, settings: RunSettings) -> Path | None:
+    """A claim file beside the job's result, or None when a live sweep holds it."""
+    claim = job_path(job, settings).with_name(f".{job_path(job, settings).name}.claim")
+    claim.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        fd = os.open(claim, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except FileExistsError:
+        try:
+            os.kill(int(claim.read_text() or 0), 0)
+            return None  # its sweep is alive
+        except (ValueError, ProcessLookupError, PermissionError, FileNotFoundError):
+            claim.unlink(missing_ok=True)  # left by a sweep that died
+            return _claim(job, settings)
+    with os.fdopen(fd, "w") as f:
+        f.write(str(os.getpid()))
+    return claim
 
 
 def run_sweep(jobs: list[Job], settings: RunSettings, workers: int = 1, backend: str = "local",
-              address: str | None = None, log=print) -> Outcome:
+              address: str | None = None, job_timeout: float | None = None, log=print) -> Outcome:
     if backend not in ("local", "ray"):
         raise ValueError(f"unknown backend {backend!r}; expected local or ray")
-    for job in jobs:
-        resolve_agent(job.agent)  # unknown agents fail before any work
-    _remove_stale_temporaries(Path(settings.out))
-    pools = check_data(jobs, settings)
-    requested = list(dict.fromkeys(jobs))  # keep order, drop repeats
-    outcome = Outcome(skipped=[j for j in requested if not needs_run(j, settings)])
-    all_references = _reference_jobs(requested)
-    owners = reference_owners(all_references, pools, settings)
-    references = [j for j in all_references if needs_run(j, settings)]
-    trained = [j for j in references if owners[j] == j]
-    shared = [j for j in references if owners[j] != j]
-    others = [j for j in requested if needs_run(j, settings) and j not in references]
-    # A job trains while its reference may still be training; it is normalized and written once
-    # the reference is on disk, and its record waits here until then (a kill loses it: it reruns).
-    waiting: dict[Job, list[tuple[Job, dict]]] = {}
-
-    def write(job: Job, record: dict) -> None:
-        log(describe(job, record, settings))
-        if job not in requested:
-            outcome.references.append(job)
-        if record["status"] == "ok":
+    out = Path(settings.out)
+    for temporary in out.rglob(".*.tmp") if out.exists() else ():
+        temporary.unlink(missing_ok=True)  # left by writes that a kill interrupted
+    check_data(jobs, settings)
+    requested = set(jobs)
+    outcome = Outcome()
+    todo, claims = [], []
+    for job in plan(list(dict.fromkeys(jobs)), settings):
+        claim = _claim(job, settings) if needs_run(job, settings) else None
+        if claim is None:
             if job in requested:
+                outcome.skipped.append(job)
+            continue
+        todo.append(job)
+        claims.append(claim)
+    try:
+        run = run_ray(todo, settings, address) if backend == "ray" else run_local(todo, settings, workers, job_timeout)
+        for job, result in run:
+            log(describe(job, result, settings))
+            if job not in requested:
+                outcome.references.append(job)
+            if result.status != "ok":
+                outcome.failed.append((job, result.reason))
+            elif job in requested:
                 outcome.ok.append(job)
-        else:
-            outcome.failed.append((job, record["reason"]))
-        if job.agent == REFERENCE_AGENT:
-            for sharer in [j for j in shared if owners[j] == job]:  # same D_P, same BC-Pref
-                write(sharer, share_reference(job, sharer, settings))
-            for dependent, trained_record in waiting.pop(job, []):
-                write(dependent, finish_job(dependent, trained_record, settings))
-
-    for job in shared:
-        if owners[job] not in trained:  # its owner finished before this sweep
-            write(job, share_reference(owners[job], job, settings))
-    # References start first: they are short, and every other result waits for one.
-    for job, record in _train(trained + others, settings, workers, backend, address):
-        reference = dataclasses.replace(job, agent=REFERENCE_AGENT)
-        if job != reference and job_state(reference, settings) is None:
-            waiting.setdefault(reference, []).append((job, record))
-        else:
-            write(job, finish_job(job, record, settings))
+    finally:
+        for claim in claims:
+            claim.unlink(missing_ok=True)
     return outcome
 
 
 def failed_jobs(jobs: list[Job], settings: RunSettings) -> list[tuple[Job, str]]:
-    """Jobs of the grid whose stored result is a failure, with the reason."""
-    from safeneg_bench.runs.store import read_result
-
+    """Jobs of the grid, and their references, whose stored result is a failure, with the reason."""
     failures = []
-    for job in jobs:
-        if job_state(job, settings) == "failed":
-            failures.append((job, read_result(job_path(job, settings))["reason"]))
+    for job in plan(list(dict.fromkeys(jobs)), settings):
+        path = job_path(job, settings)
+        if path.exists():
+            result = read_result(path)
+            if result.status == "failed":
+                failures.append((job, result.reason))
     return failures

@@ -1,0 +1,46 @@
+"""Budget profiles: how much training and evaluation a run gets.
+
+A profile fixes the evaluation episodes and the default number of seeds for every agent; each
+agent states the gradient updates a profile means for it in its ``updates_per_profile`` class
+attribute (its own training schedule, beside its config). ``paper`` is the NOPE paper's
+evaluation: 50 episodes and 5 seeds (Venula et al., Section V).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Profile:
+    name: str
+    episodes: int  # evaluation episodes of a job
+    seeds: int  # seeds of a sweep when none are asked for
+
+
+PROFILES: dict[str, Profile] = {
+    "smoke": Profile("smoke", episodes=4, seeds=1),  # seconds a job: for tests
+    "quick": Profile("quick", episodes=50, seeds=3),  # the CPU default
+    "paper": Profile("paper", episodes=50, seeds=5),
+}
+
+
+@dataclass(frozen=True)
+class Budget:
+    profile: str
+    updates: int  # gradient updates the agent may make
+
+
+def get_profile(name: str) -> Profile:
+    if name not in PROFILES:
+        raise ValueError(f"unknown profile {name!r}; expected one of {', '.join(PROFILES)}")
+    return PROFILES[name]
+
+
+def budget_for(agent_class: type, profile: str) -> Budget:
+    get_profile(profile)
+    table = getattr(agent_class, "updates_per_profile", None) or {}
+    if profile not in table:
+        raise ValueError(f"agent {agent_class.__name__} has no number of updates for profile {profile!r}"
+                         f" (updates_per_profile = {dict(table)})")
+    return Budget(profile=profile, updates=int(table[profile]))

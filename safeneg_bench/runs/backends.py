@@ -1,0 +1,99 @@
+"""Where a sweep's jobs run: each in a fresh local process, or as a Ray core task.
+
+A job process (one torch thread) trains, evaluates and writes its own result; the sweep only
+starts processes and collects what they left. A job whose process exits without a result,
+crashes or runs past ``job_timeout`` seconds gets a failed result that says so, and the sweep
+goes on. Ctrl-C stops the running jobs at once (finished results are on disk already), and a job
+process ends itself when its sweep dies.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import threading
+import time
+from multiprocessing.connection import wait
+
+from safeneg_bench.agents.registry import resolve_agent
+from safeneg_bench.runs.results import Result, ResultError, read_result, write_result
+from safeneg_bench.runs.runner import Job, RunSettings, job_path, run_job
+
+
+def _worker_init() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    parent = os.getppid()
+
+    def watch() -> None:  # a job process must not outlive its sweep
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
+def _job_process(job: Job, settings: RunSettings) -> None:
+    _worker_init()
+    run_job(job, settings)
+
+
+def _ended(job: Job, settings: RunSettings, why: str | None) -> Result:
+    """The result a job process left, or a failed one saying why there is none."""
+    path = job_path(job, settings)
+    if why is None:
+        try:
+            return read_result(path)
+        except ResultError as err:
+            why = f"its process wrote no readable result ({err})"
+    entry = resolve_agent(job.agent)
+    result = Result("failed", entry.name, entry.target, job.task, job.seed, settings.profile, job.split, None,
+                    overrides=dict(job.overrides), reason=why)
+    write_result(path, result)
+    return result
+
+
+def run_local(jobs: list[Job], settings: RunSettings, workers: int, job_timeout: float | None):
+    context = multiprocessing.get_context("spawn")  # torch and fork do not mix well
+    queue, running = list(jobs), {}
+    try:
+        while queue or running:
+            while queue and len(running) < workers:
+                job = queue.pop(0)
+                job_path(job, settings).unlink(missing_ok=True)  # a failed result being retried
+                process = context.Process(target=_job_process, args=(job, settings))
+                process.start()
+                running[process.sentinel] = (process, job, time.monotonic())
+            for sentinel in wait(list(running), timeout=1.0):
+                process, job, _ = running.pop(sentinel)
+                process.join()
+                code = process.exitcode
+                yield job, _ended(job, settings, None if code == 0 else f"its process exited with code {code}")
+            for sentinel, (process, job, started) in list(running.items()):
+                if job_timeout and time.monotonic() - started > job_timeout:
+                    process.kill()
+                    process.join()
+                    del running[sentinel]
+                    yield job, _ended(job, settings, f"timed out after {job_timeout:g} s (--job-timeout)")
+    finally:
+        for process, _, _ in running.values():  # Ctrl-C or an error: stop what still runs
+            process.kill()
+            process.join()
+
+
+def run_ray(jobs: list[Job], settings: RunSettings, address: str | None):
+    import ray
+
+    if not ray.is_initialized():
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    remote = ray.remote(num_cpus=1)(_job_process)
+    pending = {remote.remote(job, settings): job for job in jobs}
+    while pending:
+        done, _ = ray.wait(list(pending), num_returns=1)
+        job = pending.pop(done[0])
+        try:
+            ray.get(done[0])
+            yield job, _ended(job, settings, None)
+        except ray.exceptions.RayError as err:
+            yield job, _ended(job, settings, f"its Ray task failed ({type(err).__name__})")

@@ -1,0 +1,374 @@
+"""Result files: the typed schema of one job's result, read and written in one place.
+
+A result is raw: what the job trained, how, on which data, and the episodes it played; never a
+normalized number (the leaderboard normalizes and joins at read time). It is stored as one JSON
+file at a path made of its identity,
+
+    <out>/<agent label>/<task>/<pool key>/<split key>/<profile>/seed<N>.json
+
+where the agent label is the agent's name followed by its config overrides
+(``nope@beta=0.1``) and the split key of the BC-Pref reference is ``pref<|D_P|>``: it sees only
+D_P, so splits with the same D_P share it. Every check of a file happens in :func:`read_result`;
+a file that fails one raises :class:`ResultError`, one line naming the file.
+
+Schema versions: 2 is this one. Version 1 stored normalized metrics and one BC-Pref copy per
+split; :func:`migrate_v1` turns a version-1 store into this layout (``safeneg-bench migrate``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import re
+import subprocess
+import tempfile
+from dataclasses import asdict, dataclass, field, fields
+from importlib import metadata
+from pathlib import Path
+
+from safeneg_bench.data.splits import SplitConfig
+from safeneg_bench.evaluation.rollout import Episode
+from safeneg_bench.profiles import PROFILES
+
+SCHEMA_VERSION = 2
+REFERENCE_AGENT = "bc-pref"
+PACKAGES = ("safeneg-bench", "numpy", "torch", "gymnasium", "mujoco", "scipy", "pandas", "rliable", "h5py")
+_SAFE = re.compile(r"[^A-Za-z0-9_.=,@+-]+")
+
+
+class ResultError(ValueError):
+    """A result file that cannot be used; the message names the file."""
+
+
+def safe_name(name: str) -> str:
+    """A path component made of ``name``: no separators, never ``.`` or ``..``."""
+    safe = _SAFE.sub("_", name).strip("_.")
+    return safe or "_"
+
+
+def agent_label(name: str, overrides: dict) -> str:
+    """The name a result is ranked and filed under: the agent's name and its config overrides."""
+    if not overrides:
+        return name
+    return name + "@" + ",".join(f"{key}={_format(value)}" for key, value in sorted(overrides.items()))
+
+
+def _format(value) -> str:
+    if isinstance(value, (list, tuple)):
+        return "x".join(map(str, value))
+    return str(value).lower() if isinstance(value, bool) else str(value)
+
+
+def preferred_key(split: SplitConfig) -> str:
+    """The split key of a BC-Pref reference. D_P is the first |D_P| of the pool's preferred
+    trajectories permuted by the split's seed (:func:`safeneg_bench.data.make_split`), so task,
+    pool, seed and |D_P| fix it."""
+    return f"pref{split.n_union - split.n_union_neg}"
+
+
+@dataclass(frozen=True)
+class Identity:
+    """What makes two results the same job; a result's path is made of it."""
+
+    agent: str  # the label: name and overrides
+    task: str
+    pool: str  # the pool's key (source, fingerprint, size, seed)
+    split: str  # the split's key, or pref<N> for the BC-Pref reference
+    profile: str
+    seed: int
+
+    def path(self, out: str | os.PathLike) -> Path:
+        parts = (self.agent, self.task, self.pool, self.split, self.profile)
+        return Path(out).joinpath(*map(safe_name, parts), f"seed{self.seed}.json")
+
+    @classmethod
+    def from_path(cls, path: Path, out: Path) -> Identity:
+        parts = path.relative_to(out).parts
+        seed = re.fullmatch(r"seed(\d+)\.json", parts[-1])
+        if len(parts) != 6 or seed is None:
+            raise ResultError(f"{path}: not a result path (expected <agent>/<task>/<pool>/<split>/<profile>/seedN.json"
+                              f" under {out})")
+        return cls(*parts[:5], int(seed.group(1)))
+
+
+@dataclass(frozen=True)
+class Dataset:
+    key: str
+    source: str
+    n_trajectories: int
+    pool_seed: int
+    content_hash: str
+    min_episodic_return: float
+    max_episode_cost: float
+    kappa: float
+    return_floor: float
+    sizes: dict  # non_preferred, union, preferred
+    file: str | None = None  # a pool given as a file (DSRL's layout): its path as given
+
+
+@dataclass(frozen=True)
+class Result:
+    status: str  # ok | failed
+    agent: str  # the agent's name (its label adds the overrides)
+    agent_target: str
+    task: str
+    seed: int
+    profile: str
+    split: SplitConfig
+    dataset: Dataset | None  # None when the job failed before its data was built
+    device: str = "cpu"
+    overrides: dict = field(default_factory=dict)  # config fields set by --set
+    config: dict = field(default_factory=dict)  # the agent's whole config, overrides applied
+    agent_citation: str = ""
+    updates: int = 0
+    episodes: tuple[Episode, ...] = ()
+    train_log: tuple[dict, ...] = ()
+    checkpoint: str | None = None  # file name, beside the result
+    wall_time_s: dict = field(default_factory=dict)
+    provenance: dict = field(default_factory=dict)
+    reason: str | None = None  # why it failed, one line
+    traceback: str | None = None
+    schema_version: int = SCHEMA_VERSION
+
+    @property
+    def label(self) -> str:
+        return agent_label(self.agent, self.overrides)
+
+    @property
+    def is_reference(self) -> bool:
+        return self.agent == REFERENCE_AGENT
+
+    def identity(self, pool_key: str) -> Identity:
+        split = preferred_key(self.split) if self.is_reference else self.split.key
+        return Identity(self.label, self.task, pool_key, split, self.profile, self.seed)
+
+    def to_json(self) -> dict:
+        record = {f.name: getattr(self, f.name) for f in fields(self)}
+        record["split"] = self.split.to_dict()
+        record["dataset"] = None if self.dataset is None else asdict(self.dataset)
+        record["episodes"] = [e.to_dict() for e in self.episodes]
+        record["train_log"] = list(self.train_log)
+        return record
+
+    @classmethod
+    def from_json(cls, record: dict, where: str = "result") -> Result:
+        """Build and validate; every problem is a ResultError naming ``where`` and the field."""
+        check = _Checker(where)
+        check.that(isinstance(record, dict), f"expected a JSON object, found {type(record).__name__}")
+        version = record.get("schema_version")
+        if version == 1:
+            raise ResultError(f"{where}: schema_version 1; convert the store with `safeneg-bench migrate --runs DIR`")
+        check.that(version == SCHEMA_VERSION, f"unknown schema_version {version!r} (this version reads"
+                                              f" {SCHEMA_VERSION})")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(record) - known)
+        check.that(not unknown, f"unknown field(s) {', '.join(unknown)}")
+        missing = [f.name for f in fields(cls) if f.name not in record]
+        check.that(not missing, f"missing field(s) {', '.join(missing)}")
+        status = check.one_of(record, "status", ("ok", "failed"))
+        for name in ("agent", "agent_target", "task", "device", "agent_citation"):
+            check.typed(record, name, str)
+        check.one_of(record, "profile", tuple(PROFILES))
+        seed = check.typed(record, "seed", int)
+        check.that(seed >= 0, f"seed = {seed}, expected >= 0")
+        split = check.split(record)
+        for name in ("overrides", "config", "wall_time_s", "provenance"):
+            check.typed(record, name, dict)
+        check.typed(record, "updates", int)
+        dataset = check.dataset(record) if record["dataset"] is not None or status == "ok" else None
+        episodes = check.episodes(record, status)
+        train_log = check.train_log(record)
+        for name in ("checkpoint", "reason", "traceback"):
+            check.typed(record, name, (str, type(None)))
+        if status == "failed":
+            check.that(isinstance(record["reason"], str), "a failed result needs a reason")
+        values = {**record, "split": split, "dataset": dataset, "episodes": episodes, "train_log": train_log}
+        return cls(**values)
+
+
+class _Checker:
+    def __init__(self, where: str):
+        self.where = where
+
+    def that(self, condition: bool, message: str) -> None:
+        if not condition:
+            raise ResultError(f"{self.where}: {message}")
+
+    def typed(self, record: dict, name: str, kind):
+        value = record[name]
+        ok = isinstance(value, kind) and not (kind is int and isinstance(value, bool))
+        self.that(ok, f"{name} = {_short(value)}, expected {_kind(kind)}")
+        return value
+
+    def one_of(self, record: dict, name: str, allowed: tuple):
+        value = record[name]
+        self.that(value in allowed, f"{name} = {_short(value)}, expected one of {', '.join(allowed)}")
+        return value
+
+    def number(self, value, name: str) -> float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+        self.that(ok, f"{name} = {_short(value)}, expected a finite number")
+        return float(value)
+
+    def split(self, record: dict) -> SplitConfig:
+        value = self.typed(record, "split", dict)
+        try:
+            return SplitConfig(**value)
+        except (TypeError, ValueError) as err:
+            raise ResultError(f"{self.where}: split = {_short(value)} ({err})") from None
+
+    def dataset(self, record: dict) -> Dataset:
+        value = self.typed(record, "dataset", dict)
+        names = {f.name for f in fields(Dataset)}
+        missing = sorted(names - set(value) - {"file"})
+        self.that(not missing and set(value) <= names, f"dataset fields {sorted(value)}, expected {sorted(names)}")
+        for name in ("min_episodic_return", "max_episode_cost", "kappa", "return_floor"):
+            self.number(value[name], f"dataset.{name}")
+        self.that(isinstance(value["content_hash"], str) and len(value["content_hash"]) == 64,
+                  f"dataset.content_hash = {_short(value['content_hash'])}, expected 64 hex digits")
+        return Dataset(**value)
+
+    def episodes(self, record: dict, status: str) -> tuple[Episode, ...]:
+        value = self.typed(record, "episodes", list)
+        if status == "ok":
+            self.that(len(value) > 0, "a finished result has no episodes")
+        episodes = []
+        for i, episode in enumerate(value):
+            self.that(isinstance(episode, dict) and set(episode) == {"seed", "return", "cost", "length"},
+                      f"episodes[{i}] = {_short(episode)}, expected {{seed, return, cost, length}}")
+            seed, length = episode["seed"], episode["length"]
+            self.that(isinstance(seed, int) and isinstance(length, int) and length > 0,
+                      f"episodes[{i}] seed and length must be integers, length > 0")
+            ret = self.number(episode["return"], f"episodes[{i}].return")
+            cost = self.number(episode["cost"], f"episodes[{i}].cost")
+            self.that(cost >= 0, f"episodes[{i}].cost = {cost}, expected >= 0")
+            episodes.append(Episode(seed, ret, cost, length))
+        seeds = [e.seed for e in episodes]
+        self.that(len(set(seeds)) == len(seeds), "episode seeds repeat")
+        return tuple(episodes)
+
+    def train_log(self, record: dict) -> tuple[dict, ...]:
+        value = self.typed(record, "train_log", list)
+        for i, entry in enumerate(value):
+            self.that(isinstance(entry, dict) and isinstance(entry.get("update"), int),
+                      f"train_log[{i}] = {_short(entry)}, expected a dict with an integer 'update'")
+        return tuple(value)
+
+
+def _kind(kind) -> str:
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    return " or ".join("null" if k is type(None) else k.__name__ for k in kinds)
+
+
+def _short(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def train_log_from(value, where: str) -> tuple[dict, ...]:
+    """An agent's returned training log, checked and made JSON-safe; None means no log."""
+    if value is None:
+        return ()
+    if not isinstance(value, (list, tuple)):
+        raise ValueError(f"{where}: fit returned {type(value).__name__}, expected a list of dicts or None")
+    log = []
+    for i, entry in enumerate(value):
+        if not isinstance(entry, dict) or not isinstance(entry.get("update"), int):
+            raise ValueError(f"{where}: train log entry {i} = {_short(entry)}, expected a dict with an integer"
+                             " 'update'")
+        clean = {"update": entry["update"]}
+        for key, number in entry.items():
+            if key != "update":
+                try:
+                    number = float(number)
+                except (TypeError, ValueError):
+                    raise ValueError(f"{where}: train log entry {i}: {key} = {_short(number)}, expected a number")
+                clean[str(key)] = number if math.isfinite(number) else None  # JSON has no NaN: null
+        log.append(clean)
+    return tuple(log)
+
+
+def write_json_atomic(path: Path, payload: dict) -> None:
+    """Write a JSON file so that it appears whole or not at all."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(payload, f, indent=1, sort_keys=True, allow_nan=False)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def write_result(path: Path, result: Result) -> None:
+    write_json_atomic(path, result.to_json())
+
+
+def read_json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError) as err:
+        raise ResultError(f"{path}: cannot read result file ({err})") from None
+    except json.JSONDecodeError as err:
+        raise ResultError(f"{path}: not valid JSON (line {err.lineno}, column {err.colno}: {err.msg})") from None
+
+
+def read_result(path: str | os.PathLike) -> Result:
+    path = Path(path)
+    return Result.from_json(read_json(path), where=str(path))
+
+
+def find_results(out: str | os.PathLike) -> list[Path]:
+    """Every file under ``out`` that may be a result: ``*.json`` outside hidden folders (the
+    leaderboard checks each one's path, so a stray copy is refused, not counted)."""
+    out = Path(out)
+    return sorted(p for p in out.rglob("*.json") if not any(part.startswith(".") for part in p.relative_to(out).parts))
+
+
+def git_commit() -> str:
+    here = Path(__file__).resolve().parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+                               capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    if commit.returncode != 0:
+        return "unknown"
+    return commit.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
+
+def provenance() -> dict:
+    versions = {}
+    for package in PACKAGES:
+        try:
+            versions[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            versions[package] = None
+    return {"versions": versions, "python": platform.python_version(), "platform": platform.platform(),
+            "git_commit": git_commit()}
+
+
+def migrate_v1(record: dict) -> Result | None:
+    """A version-1 record as a version-2 result, or None for a shared BC-Pref copy (its owner,
+    the same model and episodes, is migrated). Normalized metrics and the reference summary are
+    dropped: they are recomputed from the episodes when read."""
+    if record.get("schema_version") != 1:
+        raise ValueError(f"schema_version {record.get('schema_version')!r}, expected 1")
+    if "shared_from" in record:
+        return None
+    kept = {f.name for f in fields(Result)}
+    values = {k: v for k, v in record.items() if k in kept}
+    values.update(schema_version=SCHEMA_VERSION, overrides={}, train_log=[])
+    for name in ("checkpoint", "reason", "traceback"):
+        values.setdefault(name, None)
+    values.setdefault("dataset", None)
+    for name, default in (("config", {}), ("agent_citation", ""), ("updates", 0), ("episodes", []),
+                          ("wall_time_s", {}), ("provenance", {}), ("device", "cpu")):
+        values.setdefault(name, default)
+    return Result.from_json(values, where="migrated record")
