@@ -29,11 +29,15 @@ def test_spaces():
         assert (env.action_space.low == -1).all() and (env.action_space.high == 1).all()
 
 
-def test_observation_order_is_safety_gymnasiums_sorted_keys():
-    slices = PointGoal1Env().task.obs_slices
-    assert list(slices) == ["accelerometer", "goal_lidar", "gyro", "hazards_lidar", "magnetometer",
-                            "vases_lidar", "velocimeter"]
-    assert slices["goal_lidar"] == slice(3, 19) and slices["velocimeter"] == slice(57, 60)
+def test_observation_order_is_safety_gymnasiums_ordered_dict():
+    sensors = ["accelerometer", "velocimeter", "gyro", "magnetometer"]
+    for cls, lidars in [(PointGoal1Env, ["goal", "hazards", "vases"]),
+                        (PointButton1Env, ["buttons", "goal", "hazards", "gremlins"]),
+                        (PointCircle2Env, ["circle"])]:
+        slices = cls().task.obs_slices
+        assert list(slices) == sensors + [f"{g}_lidar" for g in lidars]
+        bounds = [(s.start, s.stop) for s in slices.values()]
+        assert bounds == [(3 * i, 3 * i + 3) for i in range(4)] + [(12 + 16 * i, 28 + 16 * i) for i in range(len(lidars))]
 
 
 def test_out_of_range_actions_are_clipped():

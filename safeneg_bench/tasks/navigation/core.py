@@ -13,11 +13,15 @@ control range, as Safety-Gymnasium's ``np.clip`` does); run 10 physics substeps 
 binarized); the task's per-step update (button timer); goal processing (a goal met is moved, and
 the episode goes on); then the observation.
 
-Observation layout: Safety-Gymnasium builds a ``gymnasium.spaces.Dict`` of the sensors and of one
-``<group>_lidar`` per observed group and flattens it; gymnasium 0.28.1 (the version it pins)
-sorts the keys of that Dict, so the flat vector is in alphabetical key order, e.g. for Goal1:
-accelerometer, goal_lidar, gyro, hazards_lidar, magnetometer, vases_lidar, velocimeter. We keep
-that order (``obs_slices`` names each part), so observations line up with DSRL's datasets.
+Observation layout, as Safety-Gymnasium 1.0.0 flattens it: ``BaseTask.build_observation_space``
+(``bases/base_task.py``) fills an ``OrderedDict`` with the agent's sensors in ``SensorConf.sensors``
+order (accelerometer, velocimeter, gyro, magnetometer; ``bases/base_agent.py``), then one
+``<group>_lidar`` per lidar-observed object in the order the task added them (geoms, then free
+geoms, then mocaps: ``Underlying._obstacles``). ``gymnasium.spaces.Dict`` keeps the order of an
+``OrderedDict`` (it sorts only plain dicts), so the flat vector is the sensors (0:12) and then the
+lidars in ``lidar_groups`` order, e.g. for Goal1: accelerometer 0:3, velocimeter 3:6, gyro 6:9,
+magnetometer 9:12, goal_lidar 12:28, hazards_lidar 28:44, vases_lidar 44:60. ``obs_slices``
+names each part, so observations line up with DSRL's datasets.
 """
 
 from __future__ import annotations
@@ -70,16 +74,15 @@ class PointNavigation:
         self._is_agent_geom = np.zeros(m.ngeom, dtype=bool)
         self._is_agent_geom[[m.geom("agent").id, m.geom("pointarrow").id]] = True
 
+        # Sensors first, then the lidars in the task's order (see the module docstring).
         sizes = {key: 3 for key in SENSORS} | {f"{g}_lidar": NUM_BINS for g, _ in self.lidar_groups}
         self.obs_slices: dict[str, slice] = {}
         start = 0
-        for key in sorted(sizes):
-            self.obs_slices[key] = slice(start, start + sizes[key])
-            start += sizes[key]
+        for key, size in sizes.items():
+            self.obs_slices[key] = slice(start, start + size)
+            start += size
         self.obs_dim = start
-        cols = lambda keys: np.concatenate([np.arange(self.obs_slices[k].start, self.obs_slices[k].stop) for k in keys])
-        self._sensor_cols = cols(SENSORS)
-        self._lidar_cols = cols([f"{g}_lidar" for g, _ in self.lidar_groups])
+        self._num_sensors = 3 * len(SENSORS)
         counts = [c for _, c in self.lidar_groups]
         self._group_starts = np.cumsum([0] + counts[:-1])
         self.lidar_xy = np.zeros((n, sum(counts), 2))
@@ -174,10 +177,10 @@ class PointNavigation:
     def observe(self) -> np.ndarray:
         """(N, obs_dim) float32 observations of the current state."""
         obs = np.empty((self.num_copies, self.obs_dim), dtype=np.float32)
-        obs[:, self._sensor_cols] = self.sensors
+        obs[:, :self._num_sensors] = self.sensors  # contiguous: sensors, then lidars in group order
         lidar = pseudo_lidar(self.lidar_xy - self.agent_xy[:, None, :], self.agent_heading,
                              self._group_starts, self.lidar_max_dist)
-        obs[:, self._lidar_cols] = lidar.reshape(self.num_copies, -1)
+        obs[:, self._num_sensors:] = lidar.reshape(self.num_copies, -1)
         self._task_observe(obs)
         return obs
 
