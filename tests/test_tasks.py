@@ -75,3 +75,34 @@ def test_vector_env_resets_only_masked_copies_with_their_seeds():
     again, _ = envs.reset(seed=[None, 2, None], options={"reset_mask": np.array([False, True, False])})
     np.testing.assert_array_equal(again[1], first[1])  # reset with the same seed: same start
     np.testing.assert_array_equal(again[0], moved[0])  # untouched copies keep their state
+
+
+@pytest.mark.parametrize("name,module", [("ant-velocity", "ant_v4"), ("swimmer-velocity", "swimmer_v4"),
+                                         ("walker2d-velocity", "walker2d_v4")])
+def test_velocity_tasks_are_built_on_gymnasiums_v4_as_safety_gymnasium(name, module):
+    base = get_task(name).make_env().unwrapped
+    assert type(base).__module__ == f"gymnasium.envs.mujoco.{module}"
+
+
+def test_ant_reward_is_forward_plus_healthy_minus_control_without_contact_cost():
+    env = get_task("ant-velocity").make_env()
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        action = rng.uniform(-0.3, 0.3, 8).astype(np.float32)
+        _, reward, terminated, _, info = env.step(action)
+        expected = info["x_velocity"] + 1.0 - 0.5 * float(np.sum(np.square(action.astype(np.float64))))
+        assert reward == pytest.approx(expected, abs=1e-6)  # contact cost would be >= 1e-4 here
+        assert not terminated
+    # Standing still: 1000 healthy steps plus the drift after the reset, and nothing else (Safety-
+    # Gymnasium's Ant: 1000.1 on average; gymnasium's Ant-v5, with its contact cost, about 994).
+    env.reset(seed=0)
+    rewards, forward = zip(*((r, info["x_velocity"]) for _, r, _, _, info in
+                             (env.step(np.zeros(8, np.float32)) for _ in range(1000))))
+    assert sum(rewards) - sum(forward) == pytest.approx(1000.0, abs=1e-6)
+
+
+def test_walker2d_feet_have_v4_friction():
+    model = get_task("walker2d-velocity").make_env().unwrapped.model
+    assert model.geom("foot_geom").friction[0] == pytest.approx(0.9)  # v5: 1.9 on both feet
+    assert model.geom("foot_left_geom").friction[0] == pytest.approx(1.9)

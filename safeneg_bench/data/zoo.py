@@ -30,6 +30,7 @@ from safeneg_bench.tasks import TaskSpec, get_task
 
 ZOO_DIR = Path(__file__).parent / "zoo"
 MANIFEST = ZOO_DIR / "manifest.json"
+_VELOCITY_CODE = Path(__file__).parents[1] / "tasks" / "velocity.py"
 CHECKPOINT_FORMAT = "safeneg-zoo-policy"
 CHECKPOINT_VERSION = 1
 MANIFEST_VERSION = 1
@@ -163,8 +164,12 @@ def evaluate_checkpoint(policy: ZooPolicy, episodes: int = 3, seed: int = 10_000
             "eval_episodes": episodes}
 
 
-def write_manifest(tasks: list[str] | None = None, zoo_dir: Path = ZOO_DIR, episodes: int = 3, log=print) -> Path:
-    """(Re)write the manifest for the checkpoints found under zoo_dir/<task>/ (evaluating each)."""
+def write_manifest(tasks: list[str] | None = None, zoo_dir: Path = ZOO_DIR, episodes: int = 3, log=print,
+                   refresh: bool = False) -> Path:
+    """(Re)write the manifest for the checkpoints found under zoo_dir/<task>/ (evaluating each).
+
+    An entry whose checkpoint is unchanged (same sha256) is kept as it is, unless ``refresh``:
+    then every checkpoint is evaluated again (after a change of the task's environment)."""
     path = zoo_dir / "manifest.json"
     old = {}
     if path.is_file():
@@ -179,7 +184,7 @@ def write_manifest(tasks: list[str] | None = None, zoo_dir: Path = ZOO_DIR, epis
             rel = f"{name}/{file.name}"
             digest = _sha256(file)
             previous = old.get((name, rel))
-            if previous is not None and previous.get("sha256") == digest:
+            if previous is not None and previous.get("sha256") == digest and not refresh:
                 keep.append(previous)
                 continue
             policy = load_checkpoint(file, name)
@@ -243,15 +248,18 @@ class ZooSource:
         return NOISE_LEVELS.get(get_task(task).name, DEFAULT_NOISE_LEVELS)
 
     def fingerprint(self, task: str) -> str:
-        """Hash of the task's manifest entries (each with its checkpoint's sha256), the noise levels
-        and the task's kappa and floor (they decide the strata)."""
+        """Hash of the task's manifest entries (each with its checkpoint's sha256 and the metrics
+        that decide its stratum), the noise levels, the task's kappa and floor, and the velocity
+        tasks' code (the environment the checkpoints act in)."""
         spec = get_task(task)
         try:
             listed = entries(task, self.zoo_dir / "manifest.json")
         except ZooError:
             listed = []
-        digest = hashlib.sha256(f"zoo-v4 {self.noise_levels(task)} {QUADRANT_WEIGHTS} {spec.kappa} {spec.return_floor}".encode())
-        digest.update(json.dumps(sorted((e["file"], e["sha256"]) for e in listed)).encode())
+        digest = hashlib.sha256(f"zoo-v5 {self.noise_levels(task)} {QUADRANT_WEIGHTS} {spec.kappa} {spec.return_floor}".encode())
+        digest.update(_VELOCITY_CODE.read_bytes())
+        digest.update(json.dumps(sorted((e["file"], e["sha256"], e.get("mean_return"), e.get("mean_cost"))
+                                        for e in listed)).encode())
         return digest.hexdigest()[:10]
 
     @staticmethod

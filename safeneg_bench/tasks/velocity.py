@@ -1,13 +1,25 @@
-"""Velocity-constrained locomotion: gymnasium's MuJoCo Ant / Swimmer / Walker2d (v5) with a cost.
+"""Velocity-constrained locomotion: gymnasium's MuJoCo Ant / Swimmer / Walker2d (v4) with a cost.
 
-Semantics follow Safety-Gymnasium's velocity tasks (v1): the reward is the base environment's,
-and the per-step cost is 1 when the robot moves faster than a threshold. Thresholds are
-Safety-Gymnasium v1's; the speed is the planar speed for Ant and the forward x velocity for the
-others. Observation sizes match DSRL's datasets: Ant 27 (contact forces left out), Swimmer 8,
-Walker2d 17.
+Safety-Gymnasium's velocity tasks (``tasks/safe_velocity/safety_*_velocity_v0.py`` / ``_v1.py``)
+subclass gymnasium's v4 environments (``ant_v4.AntEnv``, ``swimmer_v4.SwimmerEnv``,
+``walker2d_v4.Walker2dEnv``) with their default arguments, so these are built on the same v4
+classes (gymnasium 1.x still ships them): the same models, reset noise, observations and rewards.
+- Ant: reward = forward x velocity + healthy reward - control cost; no contact cost (v4's
+  ``use_contact_forces`` is False by default, which also keeps the contact forces out of the
+  observation: 27 values). Cost = 1 when the planar speed |(vx, vy)| of the torso's centre of
+  mass exceeds 2.6222.
+- Swimmer: reward = forward x velocity - control cost; observation 8. Cost = 1 when the forward
+  x velocity exceeds 0.2282 (v1 overrides v0's planar speed with the x velocity).
+- Walker2d: reward = forward x velocity + healthy reward - control cost; observation 17. Cost = 1
+  when the forward x velocity exceeds 2.3415.
+The velocities are v4's own ``info["x_velocity"]``/``info["y_velocity"]`` (finite differences over
+one env step, the same ones Safety-Gymnasium computes). v5 differs: Ant-v5 subtracts a contact cost
+by default, Walker2d-v5 gives both feet the same friction; see ``docs/tasks.md``.
 """
 
 from __future__ import annotations
+
+import warnings
 
 import gymnasium
 import numpy as np
@@ -43,17 +55,19 @@ class VelocityCost(gymnasium.Wrapper):
 
 def _base(env_id: str, render_mode: str | None, **kwargs) -> gymnasium.Env:
     # .unwrapped drops the base registration's TimeLimit: ours comes from SafeNeg's registration.
-    return gymnasium.make(env_id, render_mode=render_mode, **kwargs).unwrapped
+    # gymnasium 1.x marks v4 as out of date; v4 is what Safety-Gymnasium is built on.
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*is out of date.*")
+        return gymnasium.make(env_id, render_mode=render_mode, **kwargs).unwrapped
 
 
 def make_ant_velocity(render_mode: str | None = None) -> gymnasium.Env:
-    return VelocityCost(_base("Ant-v5", render_mode, include_cfrc_ext_in_observation=False),
-                        ANT_THRESHOLD, planar=True)
+    return VelocityCost(_base("Ant-v4", render_mode, use_contact_forces=False), ANT_THRESHOLD, planar=True)
 
 
 def make_swimmer_velocity(render_mode: str | None = None) -> gymnasium.Env:
-    return VelocityCost(_base("Swimmer-v5", render_mode), SWIMMER_THRESHOLD, planar=False)
+    return VelocityCost(_base("Swimmer-v4", render_mode), SWIMMER_THRESHOLD, planar=False)
 
 
 def make_walker2d_velocity(render_mode: str | None = None) -> gymnasium.Env:
-    return VelocityCost(_base("Walker2d-v5", render_mode), WALKER2D_THRESHOLD, planar=False)
+    return VelocityCost(_base("Walker2d-v4", render_mode), WALKER2D_THRESHOLD, planar=False)
