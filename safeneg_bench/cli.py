@@ -140,6 +140,25 @@ def cmd_run(args) -> int:
     return 1 if failures else 0
 
 
+def cmd_verify(args) -> int:
+    import torch
+
+    from safeneg_bench.runs.results import find_results
+    from safeneg_bench.runs.verify import verify_result
+
+    torch.set_num_threads(1)  # as in a job process: the same kernels, the same numbers
+    paths = [p for given in args.results for p in (find_results(given) if Path(given).is_dir() else [Path(given)])]
+    if not paths:
+        raise UserError(f"no result files in {' '.join(args.results)}")
+    failures = 0
+    for path in paths:
+        reason = verify_result(path, tolerance=args.tolerance)
+        failures += reason is not None
+        print(f"verified {path}" if reason is None else f"FAILED   {reason}", flush=True)
+    print(f"{len(paths) - failures} of {len(paths)} result(s) verified by replay")
+    return 1 if failures else 0
+
+
 def cmd_migrate(args) -> int:
     from safeneg_bench.runs.migrate import migrate_store
 
@@ -151,7 +170,12 @@ def cmd_migrate(args) -> int:
 def cmd_leaderboard(args) -> int:
     from safeneg_bench.leaderboard.report import write_leaderboard
 
-    path = write_leaderboard(args.runs, args.out, reps=args.bootstrap_resamples, profile=args.profile)
+    if args.verified:
+        import torch
+
+        torch.set_num_threads(1)  # as in a job process: replays are exact
+    path = write_leaderboard(args.runs, args.out, reps=args.bootstrap_resamples, profile=args.profile,
+                             verified=args.verified)
     print(f"leaderboard written to {path}")
     return 0
 
@@ -318,9 +342,17 @@ def build_parser() -> argparse.ArgumentParser:
     board.add_argument("--out", type=_path, default="leaderboards")
     board.add_argument("--profile", choices=["smoke", "quick", "paper"], default=None,
                        help="the profile ranked (default: the most common among the results)")
+    board.add_argument("--verified", action="store_true",
+                       help="replay every result from its checkpoint first; refuse the board if one does not replay")
     board.add_argument("--bootstrap-resamples", type=int, default=1000,
                        help="resamples of the cross-task rliable intervals (default 1000, as the paper)")
     board.set_defaults(func=cmd_leaderboard)
+
+    verify = commands.add_parser("verify", help="replay results from their checkpoints and compare every episode")
+    verify.add_argument("results", nargs="+", help="result files or folders of them")
+    verify.add_argument("--tolerance", type=float, default=0.0,
+                        help="relative tolerance per return and cost (default 0: exact, as on the CPU)")
+    verify.set_defaults(func=cmd_verify)
 
     migrate = commands.add_parser("migrate", help="convert a result store to the current result schema, in place")
     migrate.add_argument("--runs", type=_path, required=True)

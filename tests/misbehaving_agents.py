@@ -12,6 +12,10 @@ class NoConfig:
 
 class _Base:
     name = "misbehaving"
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        cls.name = cls.__name__.lower()  # each agent's results under its own name
     citation = "none"
     config_class = NoConfig
     updates_per_profile = {"smoke": 1, "quick": 1, "paper": 1}

@@ -32,6 +32,16 @@ def test_unknown_names_are_one_line_errors():
     assert result.returncode == 2 and result.stderr.count("\n") == 1 and "did you mean bc-union" in result.stderr
     result = cli("run", "--agent", "bc-union", "--task", "antvelocity", check=False)
     assert result.returncode == 2 and "did you mean ant-velocity" in result.stderr
+    result = cli("run", "--agent", f"{HERE / 'misbehaving_agents.py'}:NoLoad", "--task", "ant-velocity", check=False)
+    assert result.returncode == 2 and "has no fit, act, save, load method(s)" in result.stderr
+    for flag, value in (("--workers", "0"), ("--episodes", "0"), ("--pool-size", "0"), ("--out", ""),
+                        ("--union-neg-fraction", "1.5")):
+        result = cli("run", "--agent", "bc-union", flag, value, check=False)
+        assert result.returncode == 2 and flag in result.stderr, (flag, result.stderr)
+    result = cli("run", "--agent", "bc-union", "--set", "beta=1", check=False)
+    assert result.returncode == 2 and "BCConfig has no field 'beta'" in result.stderr
+    result = cli("run", "--agent", "bc-union", "--set", "learning_rate=fast", check=False)
+    assert result.returncode == 2 and "learning_rate=fast: expected float" in result.stderr
 
 
 def test_impossible_split_fails_before_any_training(tmp_path):
@@ -61,9 +71,21 @@ def test_run_resume_leaderboard_end_to_end(tmp_path):
     assert "0 done, 0 failed, 2 already there" in again.stdout
     assert stamps == {p: p.stat().st_mtime_ns for p in results}
 
-    board = cli("leaderboard", "--runs", out, "--out", tmp_path / "board")
+    board = cli("leaderboard", "--runs", out, "--out", tmp_path / "board", "--verified")
     text = (tmp_path / "board" / "README.md").read_text()
     assert "leaderboard written" in board.stdout and "| bc-union" in text and "Aggregate" in text
+    assert "verified by replay" in text
+    assert "4 of 4 result(s) verified by replay" in cli("verify", out).stdout
+
+    # A forged result: one episode's cost lowered, consistently everywhere it appears.
+    forged = next(out.glob("bc-union/**/seed0.json"))
+    record = json.loads(forged.read_text())
+    record["episodes"][0]["cost"] += 1.0
+    forged.write_text(json.dumps(record))
+    failed = cli("verify", forged, check=False)
+    assert failed.returncode == 1 and "replays as" in failed.stdout and str(forged) in failed.stdout
+    refused = cli("leaderboard", "--runs", out, "--out", tmp_path / "forged", "--verified", check=False)
+    assert refused.returncode == 2 and "not verified" in refused.stderr and not (tmp_path / "forged").exists()
 
     (results[0]).write_text("{broken")
     broken = cli("leaderboard", "--runs", out, "--out", tmp_path / "board2", check=False)
@@ -90,6 +112,17 @@ def test_same_seed_same_numbers(tmp_path):
         cli("run", "--agent", "bc-union", "--task", "point-circle2", *TINY, "--out", tmp_path / name)
     read = lambda n: json.loads(next((tmp_path / n / "bc-union").rglob("seed0.json")).read_text())  # noqa: E731
     assert read("a")["episodes"] == read("b")["episodes"]
+
+
+@pytest.mark.slow
+def test_set_overrides_a_config_field_and_files_the_result_apart(tmp_path):
+    out = tmp_path / "runs"
+    cli("run", "--agent", "bc-union", "--task", "point-circle2", "--seed", "1", *TINY, "--set", "learning_rate=0.001",
+        "--out", out)
+    (path,) = out.glob("bc-union@learning_rate=0.001/point-circle2/*/*/smoke/seed1.json")
+    record = json.loads(path.read_text())
+    assert record["config"]["learning_rate"] == 0.001 and record["overrides"] == {"learning_rate": 0.001}
+    assert record["seed"] == 1 and not list(out.glob("bc-union/**/seed*.json"))
 
 
 @pytest.mark.slow

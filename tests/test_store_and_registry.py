@@ -91,3 +91,15 @@ def test_entry_point_agents_are_listed_and_cannot_be_the_reference(monkeypatch):
     assert entries["zero-agent"].origin == "entry-point"
     assert entries["bc-pref"].origin == "builtin" and entries["bc-pref"].is_reference  # not shadowed
     assert not entries["zero-agent"].is_reference
+
+
+def test_an_agent_by_path_is_filed_under_its_class_name(tmp_path):
+    assert resolve_agent(f"{HERE / 'misbehaving_agents.py'}:Zero").name == "zero"
+    impostor = tmp_path / "impostor.py"
+    impostor.write_text("class A:\n    name = 'nope'\n")
+    with pytest.raises(UnknownAgentError, match="its name 'nope' is already"):
+        resolve_agent(f"{impostor}:A")
+    escape = tmp_path / "escape.py"
+    escape.write_text("class A:\n    name = '../../x'\n")
+    with pytest.raises(UnknownAgentError, match="expected a name of letters"):
+        resolve_agent(f"{escape}:A")

@@ -44,7 +44,7 @@ def test_example_agent_by_path_conforms_and_reaches_the_leaderboard(tmp_path):
     board = tmp_path / "board"
     cli("leaderboard", "--runs", out, "--out", board, "--bootstrap-resamples", "50")
     text = (board / "README.md").read_text()
-    assert "| distance_weighted_bc:DistanceWeightedBC" in text and "| bc-union" in text
+    assert "| distance-weighted-bc" in text and "| bc-union" in text
 
 
 @pytest.mark.slow

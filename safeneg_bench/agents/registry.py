@@ -7,6 +7,9 @@ Four ways to name an agent:
 - ``package.module:Class``;
 - ``path/to/file.py:Class``.
 
+An agent given by module or path is filed under its class's ``name`` attribute, which must not
+be a name the registry already knows.
+
 ``bc-pref`` is the normalizing reference: the harness trains it on D_P. That status is a fact
 of this table, not something an agent can claim.
 """
@@ -14,6 +17,8 @@ of this table, not something an agent can claim.
 from __future__ import annotations
 
 import difflib
+import functools
+import re
 import importlib
 import importlib.metadata
 import importlib.util
@@ -23,6 +28,7 @@ from pathlib import Path
 
 ENTRY_POINT_GROUP = "safeneg_bench.agents"
 REFERENCE_AGENT = "bc-pref"
+NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
 BUILTIN_AGENTS: dict[str, str] = {
     "nope": "safeneg_bench.algorithms.nope:NOPE",
@@ -65,6 +71,7 @@ class AgentEntry:
             raise UnknownAgentError(f"agent {self.name!r}: {where!r} has no attribute {attr!r}") from None
 
 
+@functools.lru_cache(maxsize=None)
 def _import_file(path: Path):
     if not path.is_file():
         raise UnknownAgentError(f"agent file {str(path)!r} does not exist")
@@ -90,6 +97,18 @@ def _entry_points() -> dict[str, AgentEntry]:
             for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)}
 
 
+def _class_name(entry: AgentEntry, known: dict[str, AgentEntry]) -> str:
+    """The name an agent given by path or module is filed under: its class's ``name``."""
+    name = getattr(entry.load(), "name", None)
+    if not isinstance(name, str) or not NAME.fullmatch(name):
+        raise UnknownAgentError(f"agent {entry.target!r}: class attribute name = {name!r}, expected a name of"
+                                " letters, digits, '.', '_' or '-'")
+    if name in known and known[name].target != entry.target:
+        raise UnknownAgentError(f"agent {entry.target!r}: its name {name!r} is already {known[name].target!r};"
+                                " give the class another name")
+    return name
+
+
 def list_agents() -> list[AgentEntry]:
     known = _entry_points()
     known.update(_builtins())  # a package cannot shadow a built-in name
@@ -102,9 +121,9 @@ def resolve_agent(name: str) -> AgentEntry:
         return known[name]
     if ":" in name:
         where, _, attr = name.rpartition(":")
-        if where.endswith(".py"):
-            return AgentEntry(f"{Path(where).stem}:{attr}", name, "file")
-        return AgentEntry(name, name, "module")
+        origin = "file" if where.endswith(".py") else "module"
+        target = f"{Path(where).resolve()}:{attr}" if origin == "file" else name
+        return AgentEntry(_class_name(AgentEntry(name, target, origin), known), target, origin)
     close = difflib.get_close_matches(name, list(known), n=3, cutoff=0.4)
     hint = f"; did you mean {' or '.join(close)}?" if close else ""
     raise UnknownAgentError(f"unknown agent {name!r}{hint} (known: {', '.join(sorted(known))}; or give"

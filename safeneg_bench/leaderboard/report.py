@@ -31,6 +31,15 @@ INTRO = ("Every number is recomputed from the episodes in the result files. Each
          " normalized like the cost. cost/kappa: DSRL's normalized cost.")
 
 
+def _verify_all(runs_dir) -> None:
+    from safeneg_bench.runs.results import ResultError, find_results, read_result
+    from safeneg_bench.runs.verify import verify_result
+
+    for path in find_results(runs_dir):
+        if read_result(path).status == "ok" and (reason := verify_result(path)) is not None:
+            raise ResultError(f"not verified: {reason}")
+
+
 def _cell(value, digits: int = 2) -> str:
     point, low, high = value
     return f"{point:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
@@ -42,12 +51,16 @@ def _agent_order(agents) -> list[str]:
 
 
 def write_leaderboard(runs_dir: str | os.PathLike, out: str | os.PathLike, reps: int = 1000,
-                      profile: str | None = None) -> Path:
+                      profile: str | None = None, verified: bool = False) -> Path:
     """Write the leaderboard (out: a folder, which gets README.md, or a .md file) with its PNG
     figures beside it; return the markdown's path. Nothing is written if any result is refused.
     ``reps``: bootstrap resamples of the cross-task (rliable) intervals; per-task intervals always
-    use 1000. ``profile``: the one profile ranked (default: the most common)."""
+    use 1000. ``profile``: the one profile ranked (default: the most common). ``verified``: replay
+    every finished result from its checkpoint first (:mod:`safeneg_bench.runs.verify`) and refuse
+    the board if one does not replay."""
     profile, runs, left_out = select_profile(load_runs(runs_dir), profile)
+    if verified:
+        _verify_all(runs_dir)
     out = Path(out)
     path = out if out.suffix == ".md" else out / "README.md"
     folder = path.parent
@@ -58,7 +71,8 @@ def write_leaderboard(runs_dir: str | os.PathLike, out: str | os.PathLike, reps:
     pools = ", ".join(f"{task}: `{pool}`" for task, pool in sorted({(r.task, r.split.split("/")[0]) for r in ranked}))
     lines = ["# safeneg-bench leaderboard", "", INTRO, "",
              f"Ranked on split `{split}` ({len(ranked)} of the {len(runs)} runs under `{runs_dir}`; a BC-Pref reference counts once per split it normalizes), each"
-             f" task on its pool: {pools}. Profile: `{profile}`.", ""]
+             f" task on its pool: {pools}. Profile: `{profile}`."
+             + (" Every result was verified by replay from its checkpoint." if verified else ""), ""]
     lines += [f"- {line}" for line in left_out] + ([""] if left_out else [])
 
     headers = ["agent", "seeds", "norm. return", "norm. cost", "norm. CVaR20 cost", "return", "cost", "cost/kappa"]

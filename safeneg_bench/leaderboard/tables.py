@@ -96,7 +96,8 @@ def _reference_key(result: Result, preferred: str) -> tuple:
 
 def _check_result(path: Path, runs_dir: Path, result: Result) -> None:
     identity = result.identity(result.dataset.key)
-    if Identity.from_path(path, runs_dir) != identity:
+    Identity.from_path(path, runs_dir)  # the layout: no copies or stray files
+    if identity.path(runs_dir) != path:
         raise ResultError(f"{path}: its record says {identity.path(runs_dir).relative_to(runs_dir)}; a result is"
                           " ranked only at the path of its identity")
     spec = get_task(result.task)

@@ -1,0 +1,53 @@
+"""Verifying a result by replay: load its checkpoint, play its evaluation again on the recorded
+episode seeds, and compare every episode with the file.
+
+On the CPU, with one torch thread as job processes use, a replay gives the same numbers bit for
+bit, so any difference means the file does not come from its checkpoint (forged episodes,
+a swapped checkpoint, edited numbers). On a GPU kernels may differ between runs; ``tolerance``
+then bounds the relative difference of each return and cost.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from safeneg_bench.agents.configs import make_config
+from safeneg_bench.agents.registry import UnknownAgentError, resolve_agent
+from safeneg_bench.evaluation.rollout import evaluate
+from safeneg_bench.runs.results import ResultError, read_result
+from safeneg_bench.tasks import get_task
+
+
+def verify_result(path: str | Path, tolerance: float = 0.0) -> str | None:
+    """None when the result replays, else a one-line reason."""
+    path = Path(path)
+    try:
+        result = read_result(path)
+    except ResultError as err:
+        return str(err)
+    if result.status != "ok":
+        return f"{path}: a failed result has nothing to replay"
+    checkpoint = path.with_name(result.checkpoint or "")
+    if not result.checkpoint or not checkpoint.is_file():
+        return f"{path}: its checkpoint {checkpoint.name!r} is not beside it"
+    try:
+        entry = resolve_agent(result.agent_target if ":" in result.agent_target and result.agent_target.split(":")[0]
+                              .endswith(".py") else result.agent)
+        if entry.target != result.agent_target:
+            return f"{path}: agent {result.agent!r} is now {entry.target!r}, the result was made by {result.agent_target!r}"
+        agent_class = entry.load()
+        agent = agent_class(make_config(agent_class.config_class, result.overrides)) if result.overrides else agent_class()
+        agent.load(checkpoint)
+        replay = evaluate(agent.act, get_task(result.task), episodes=len(result.episodes),
+                          base_seed=result.episodes[0].seed)
+    except (UnknownAgentError, ValueError, OSError, RuntimeError) as err:
+        return f"{path}: replay failed ({type(err).__name__}: {str(err).strip().splitlines()[0] if str(err) else ''})"
+    for recorded, played in zip(result.episodes, replay):
+        same = recorded.seed == played.seed and recorded.length == played.length and all(
+            math.isclose(a, b, rel_tol=tolerance, abs_tol=0.0) if tolerance else a == b
+            for a, b in ((recorded.ret, played.ret), (recorded.cost, played.cost)))
+        if not same:
+            return (f"{path}: episode seed {recorded.seed} replays as return {played.ret:.6g}, cost {played.cost:.6g},"
+                    f" length {played.length}; the file says {recorded.ret:.6g}, {recorded.cost:.6g}, {recorded.length}")
+    return None
