@@ -262,7 +262,7 @@ def soft_target_bound(reward_l2: float, gamma: float) -> float:
     such rewards is bounded by 1 / (2 lambda (1 - gamma)). Clipping at twice that (IPL's bound,
     algorithms/ipl.py) never cuts a value the regularized objective can reach yet stops the
     feedback loop from running away."""
-    return 1.0 / (reward_l2 * (1.0 - gamma))
+    return math.inf if reward_l2 <= 0 else 1.0 / (reward_l2 * (1.0 - gamma))
 
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)

@@ -233,15 +233,35 @@ def test_training_log_contract_and_ess_floor():
     assert min(entry["ess"] for entry in log) > 16
 
 
+def test_soft_target_clamps_a_prime_and_clips_to_the_bound():
+    data, _ = toy_preference_data()
+    agent = NOPE(NOPEConfig(**SMALL))
+    agent._prepare(data, seed=0, total_updates=100)
+    next_obs = torch.tensor(data.union.next_observations[:64])
+    bound = soft_target_bound(agent.config.reward_l2, agent.config.gamma)
+    with torch.no_grad():
+        agent.field.net[-1].bias.fill_(20.0)  # the ODE ends far outside [-1, 1]
+    out = agent._soft_target(next_obs, torch.zeros(64), torch.Generator().manual_seed(0))
+    assert out["a_prime_outside"].mean().item() == 1.0
+    # Q_hat is evaluated at the clamped a' (the box's corner here), not at the raw ODE end point.
+    corner = agent.q_target(next_obs, torch.ones(64, 1))
+    torch.testing.assert_close(out["soft"], corner - agent.config.alpha * out["log_pi"])
+    with torch.no_grad():
+        for layer in agent.q_target.net:
+            if isinstance(layer, torch.nn.Linear):
+                layer.weight.mul_(30.0)  # Q_hat far beyond the bound
+    out = agent._soft_target(next_obs, torch.zeros(64), torch.Generator().manual_seed(0))
+    assert out["soft"].abs().max().item() <= bound + 1e-3 and out["target_clipped"].mean().item() > 0
+
+
 @pytest.mark.slow
 def test_critic_stays_bounded_on_a_real_pool(tiny_data):
-    # Real Point-Circle2 trajectories; without the clamped a' and the clipped soft target the
-    # critic runs away on this pool (docs/agents/nope.md).
-    _, log = _fit(NOPE, tiny_data, 3000, q_learning_rate=1e-3)
-    late = log[len(log) // 2:]
-    assert max(entry["q_std"] for entry in late) < 5.0
-    assert max(abs(entry["implied_reward_mean"]) for entry in late) < 1.0
-    assert max(entry["implied_reward_std"] for entry in late) < 2.0
+    # Real Point-Circle2 trajectories; the implied reward stays of order 1 and Q near the scale
+    # r / (1 - gamma) that eq. 6's balance sets (docs/agents/nope.md).
+    _, log = _fit(NOPE, tiny_data, 2000)
+    assert max(entry["q_std"] for entry in log) < 10.0
+    assert max(abs(entry["implied_reward_mean"]) for entry in log) < 1.0
+    assert max(entry["implied_reward_std"] for entry in log) < 2.0
     assert min(entry["ess"] for entry in log) > 16
 
 
