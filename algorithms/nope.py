@@ -250,18 +250,19 @@ def expectile_loss(diff: torch.Tensor, expectile: float) -> torch.Tensor:
 
 
 def soft_target_bound(reward_l2: float, gamma: float) -> float:
-    """B = 1 / (lambda (1 - gamma)), the clip of the soft target Q_hat(s', a') - alpha log pi.
+    """B = 1 / (lambda (1 - gamma)), the clip of the soft target Q_hat(s', a') - alpha log pi
+    (infinite without the L2 term); IPL's target clip (algorithms/ipl.py).
 
-    Why this bound: Q is only pinned where a loss touches it. The preference loss and lambda E[r^2]
-    act on the data's (s, a); the target evaluates Q_hat at flow samples a' that no loss
-    constrains, and bootstrapping feeds any error there back into Q(s, a) amplified by up to
-    1 / (1 - gamma) = 100, which is how the unclipped critic diverged. The bound is the range any
-    Q consistent with eq. 6 can take: the Bradley-Terry loss's gradient with respect to one
-    step's reward is at most 1 in magnitude (a sigmoid), while lambda r^2 pulls back with 2
-    lambda r, so at a stationary point |r| <= 1 / (2 lambda) per step, and a discounted sum of
-    such rewards is bounded by 1 / (2 lambda (1 - gamma)). Clipping at twice that (IPL's bound,
-    algorithms/ipl.py) never cuts a value the regularized objective can reach yet stops the
-    feedback loop from running away."""
+    Why clip at all: Q is pinned only where a loss touches it. The preference loss and
+    lambda E[r^2] act at the data's (s, a); the target reads Q_hat at flow samples a' that no loss
+    constrains, and bootstrapping feeds an error there back into Q(s, a) amplified up to
+    1 / (1 - gamma) = 100 times, a positive feedback loop. Why this bound: at a stationary point
+    of the loss as implemented (Bradley-Terry averaged over pairs, lambda r^2 over the 2 H steps
+    of a pair) each step's reward is |r| = (H / lambda) sigmoid(-Delta), Delta the pair's logit;
+    once pairs are ranked this is about 0.2 (r = 20 sigmoid(-20 r) for H = 10, lambda = 0.5), so
+    Q ~ r / (1 - gamma) ~ 20, ten times inside B. Only a badly misranked pair (sigmoid(-Delta) >
+    1 / H = 0.1, i.e. r > 1 / lambda) asks for more than B, and that is what the clip refuses: it
+    leaves the regularized fixed point alone and caps the feedback loop at the scale of eq. 6."""
     return math.inf if reward_l2 <= 0 else 1.0 / (reward_l2 * (1.0 - gamma))
 
 
