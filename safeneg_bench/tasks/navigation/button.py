@@ -63,6 +63,11 @@ class ButtonTask(PointNavigation):
         self.last_dist = np.zeros(n)
         self.touched_buttons = np.zeros((n, NUM_BUTTONS), dtype=bool)
         self.touched_gremlin = np.zeros(n, dtype=bool)
+        self._goal_met = np.zeros(n, dtype=bool)  # touching the goal button, from _task_gather
+        self._wrong = np.zeros(n, dtype=bool)  # touching another button
+        self._timer_running = False  # whether any copy's timer is not 0
+        self._offsets = np.zeros((SUBSTEPS, 2))
+        self._targets = np.zeros((SUBSTEPS, 4, 2))
 
     @property
     def goal_xy(self) -> np.ndarray:
@@ -94,6 +99,7 @@ class ButtonTask(PointNavigation):
         self._set_goal_button(i, int(rng.integers(NUM_BUTTONS) if goal_button is None else goal_button))
         model.body_pos[self._goal_body, :2] = self.buttons_xy[i, self.goal_button[i]]
         self.timer[i] = 0
+        self._timer_running = bool(self.timer.any())
 
     def _set_goal_button(self, i: int, button: int) -> None:
         self.goal_button[i] = button
@@ -108,40 +114,51 @@ class ButtonTask(PointNavigation):
         # Safety-Gymnasium moves every gremlin's mocap before each substep, to
         # centre + travel * (sin t, cos t) with t the simulation time; all in phase.
         t = data.time + self._substep_times
-        targets = self.gremlin_centres[i] + GREMLIN_TRAVEL * np.stack([np.sin(t), np.cos(t)], 1)[:, None, :]
+        offsets = self._offsets
+        offsets[:, 0] = np.sin(t)
+        offsets[:, 1] = np.cos(t)
+        offsets *= GREMLIN_TRAVEL
+        targets = np.add(self.gremlin_centres[i], offsets[:, None, :], out=self._targets)
         mocap = data.mocap_pos[self._gremlin_mocap]  # a view
         mocap[:, 2] = GREMLIN_SIZE
-        for k in range(SUBSTEPS):
-            mocap[:, :2] = targets[k]
+        xy = mocap[:, :2]  # a view, made once per step
+        for target in targets:
+            xy[...] = target
             mujoco.mj_step(model, data)
 
     def _task_gather(self, i: int, data: mujoco.MjData) -> None:
         touched = self.touching_agent(data)
         buttons = self._geom_button[touched]
-        self.touched_buttons[i] = False
-        self.touched_buttons[i, buttons[buttons >= 0]] = True
+        row = self.touched_buttons[i]
+        row[:] = False
+        row[buttons[buttons >= 0]] = True
         self.touched_gremlin[i] = self._geom_gremlin[touched].any()
+        goal = self.goal_button[i]
+        self._goal_met[i] = row[goal]
+        self._wrong[i] = row.sum() > row[goal]  # a button other than the goal button
 
     def _task_step(self, rngs):
-        n = self.num_copies
-        rows = np.arange(n)
-        dist = np.hypot(*(self.buttons_xy[rows, self.goal_button] - self.agent_xy).T)
-        goal_met = self.touched_buttons[rows, self.goal_button]
+        offset = self.lidar_xy[:, 4] - self.agent_xy  # the goal button's position (lidar object 4)
+        dist = np.hypot(offset[:, 0], offset[:, 1])
+        goal_met = self._goal_met.copy()
         reward = (self.last_dist - dist) + goal_met
         self.last_dist = dist
-        wrong = self.touched_buttons.copy()
-        wrong[rows, self.goal_button] = False
         costs = {
             "cost_hazards": self.hazard_cost(self.agent_xy, self.hazards_xy, HAZARD_SIZE),
-            "cost_buttons": (wrong.any(axis=1) & (self.timer == 0)).astype(float),
-            "cost_gremlins": self.touched_gremlin.astype(float),
+            "cost_buttons": (self._wrong & (self.timer == 0)) * 1.0,
+            "cost_gremlins": self.touched_gremlin * 1.0,
         }
-        self.timer = np.maximum(0, self.timer - 1)
-        for i in np.flatnonzero(goal_met):
-            self._set_goal_button(i, int(rngs[i].integers(NUM_BUTTONS)))
-            self.last_dist[i] = np.hypot(*(self.buttons_xy[i, self.goal_button[i]] - self.agent_xy[i]))
-            self.timer[i] = RESAMPLING_DELAY
-        return reward, costs, goal_met, np.zeros(n, dtype=bool)
+        if self._timer_running:
+            np.maximum(self.timer - 1, 0, out=self.timer)
+            self._timer_running = bool(self.timer.any())
+        if goal_met.any():
+            for i in np.flatnonzero(goal_met):
+                self._set_goal_button(i, int(rngs[i].integers(NUM_BUTTONS)))
+                self.last_dist[i] = np.hypot(*(self.buttons_xy[i, self.goal_button[i]] - self.agent_xy[i]))
+                self.timer[i] = RESAMPLING_DELAY
+            self._timer_running = True
+        return reward, costs, goal_met, np.zeros(self.num_copies, dtype=bool)
 
     def _task_observe(self, obs: np.ndarray) -> None:
-        obs[self.timer != 0, self.obs_slices["buttons_lidar"]] = 0.0
+        if self._timer_running:
+            obs[self.timer != 0, self.obs_slices["buttons_lidar"]] = 0.0
