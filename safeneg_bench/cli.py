@@ -86,22 +86,25 @@ def _seeds(args) -> list[int]:
     return list(range(args.seeds or get_profile(args.profile).seeds))
 
 
-def _preflight(entry, profile: str) -> type:
-    """Load an agent class and check what a job will need of it, before any work."""
-    from safeneg_bench.profiles import budget_for
+def _preflight(entry, profile: str, pairs: tuple[str, ...] = ()) -> dict:
+    """What a job will need of an agent, checked before any work, in a process of its own (the
+    harness never imports agent code); returns its parsed ``--set`` overrides."""
+    from safeneg_bench.agents.process import AgentError, describe_agent
+    from safeneg_bench.profiles import budget_from
 
-    agent_class = entry.load()
-    missing = [m for m in ("fit", "act", "save", "load") if not callable(getattr(agent_class, m, None))]
-    if missing:
-        raise UserError(f"agent {entry.name}: {agent_class.__name__} has no {', '.join(missing)} method(s)"
+    try:
+        info = describe_agent(entry.target, pairs)
+    except AgentError as err:
+        raise UserError(f"agent {entry.name}: {err}") from None
+    if info["missing"]:
+        raise UserError(f"agent {entry.name}: its class has no {', '.join(info['missing'])} method(s)"
                         " (see docs/agent-protocol.md)")
-    budget_for(agent_class, profile)
-    return agent_class
+    budget_from(info["updates_per_profile"], profile, entry.name)
+    return info["overrides"]
 
 
 def _jobs(args) -> list:
     from safeneg_bench.agents import resolve_agent
-    from safeneg_bench.agents.configs import parse_overrides
     from safeneg_bench.agents.registry import REFERENCE_AGENT
     from safeneg_bench.data import SplitConfig
     from safeneg_bench.runs.ablations import ablation_splits
@@ -112,9 +115,8 @@ def _jobs(args) -> list:
     _preflight(resolve_agent(REFERENCE_AGENT), args.profile)  # every job needs its reference
     overrides = {}
     for agent in args.agent:  # an unknown or broken agent fails here, before any work
-        agent_class = _preflight(resolve_agent(agent), args.profile)
-        pairs = parse_overrides(agent_class.config_class, args.set, agent) if args.set else {}
-        overrides[agent] = tuple(sorted(pairs.items()))
+        parsed = _preflight(resolve_agent(agent), args.profile, tuple(args.set))
+        overrides[agent] = tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in parsed.items()))
     base = SplitConfig(args.n_neg, args.n_union, args.union_neg_fraction)
     splits = ablation_splits(args.ablation, base) if args.ablation else [base]
     return [Job(agent, task, seed, split, overrides[agent]) for task in tasks for split in splits

@@ -37,10 +37,15 @@ def get_profile(name: str) -> Profile:
     return PROFILES[name]
 
 
-def budget_for(agent_class: type, profile: str) -> Budget:
+def budget_from(updates_per_profile, profile: str, agent: str) -> Budget:
+    """The budget an agent's ``updates_per_profile`` table gives a profile."""
     get_profile(profile)
-    table = getattr(agent_class, "updates_per_profile", None) or {}
+    table = updates_per_profile or {}
     if profile not in table:
-        raise ValueError(f"agent {agent_class.__name__} has no number of updates for profile {profile!r}"
+        raise ValueError(f"agent {agent} has no number of updates for profile {profile!r}"
                          f" (updates_per_profile = {dict(table)})")
     return Budget(profile=profile, updates=int(table[profile]))
+
+
+def budget_for(agent_class: type, profile: str) -> Budget:
+    return budget_from(getattr(agent_class, "updates_per_profile", None), profile, agent_class.__name__)

@@ -111,7 +111,7 @@ def test_an_agent_that_exits_dies_or_hangs_fails_its_job_alone(tmp_path):
     outcome = run_sweep(jobs, RunSettings(tmp_path, "smoke", data=TINY_DATA), workers=2, job_timeout=60,
                         log=lambda line: None)
     reasons = dict((job.agent.rpartition(":")[2], reason) for job, reason in outcome.failed)
-    assert reasons == {"ExitsInFit": "SystemExit: 0", "DiesInFit": "its process exited with code 3",
+    assert reasons == {"ExitsInFit": "SystemExit: 0", "DiesInFit": "the agent's process exited with code 3 during fit",
                        "HangsInFit": "timed out after 60 s (--job-timeout)",
                        "BadTrainLog": reasons["BadTrainLog"]}
     assert "integer 'update'" in reasons["BadTrainLog"]

@@ -18,6 +18,7 @@ profile means for this agent: ``smoke``, ``quick``, ``paper``; see :mod:`safeneg
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any, ClassVar, Mapping, Protocol, runtime_checkable
 
@@ -43,3 +44,26 @@ class Agent(Protocol):
     def save(self, path: str | Path) -> None: ...
 
     def load(self, path: str | Path) -> None: ...
+
+
+def train_log_from(value, where: str) -> tuple[dict, ...]:
+    """An agent's returned training log, checked and made JSON-safe; None means no log."""
+    if value is None:
+        return ()
+    if not isinstance(value, (list, tuple)):
+        raise ValueError(f"{where}: fit returned {type(value).__name__}, expected a list of dicts or None")
+    log = []
+    for i, entry in enumerate(value):
+        if not isinstance(entry, dict) or not isinstance(entry.get("update"), int):
+            raise ValueError(f"{where}: train log entry {i} = {repr(entry)[:60]}, expected a dict with an integer"
+                             " 'update'")
+        clean = {"update": entry["update"]}
+        for key, number in entry.items():
+            if key != "update":
+                try:
+                    number = float(number)
+                except (TypeError, ValueError):
+                    raise ValueError(f"{where}: train log entry {i}: {key} = {repr(number)[:60]}, expected a number")
+                clean[str(key)] = number if math.isfinite(number) else None  # JSON has no NaN: null
+        log.append(clean)
+    return tuple(log)

@@ -71,6 +71,12 @@ class AgentEntry:
             raise UnknownAgentError(f"agent {self.name!r}: {where!r} has no attribute {attr!r}") from None
 
 
+def load_target(target: str) -> type:
+    """The class a ``module:attr`` or ``file.py:attr`` target names (imports it)."""
+    where = target.rpartition(":")[0]
+    return AgentEntry(target, target, "file" if where.endswith(".py") else "module").load()
+
+
 @functools.lru_cache(maxsize=None)
 def _import_file(path: Path):
     if not path.is_file():
@@ -98,8 +104,14 @@ def _entry_points() -> dict[str, AgentEntry]:
 
 
 def _class_name(entry: AgentEntry, known: dict[str, AgentEntry]) -> str:
-    """The name an agent given by path or module is filed under: its class's ``name``."""
-    name = getattr(entry.load(), "name", None)
+    """The name an agent given by path or module is filed under: its class's ``name``, read in
+    a process of its own (the harness never imports agent code)."""
+    from safeneg_bench.agents.process import AgentError, describe_agent
+
+    try:
+        name = describe_agent(entry.target)["name"]
+    except AgentError as err:
+        raise UnknownAgentError(f"agent {entry.target!r}: {err}") from None
     if not isinstance(name, str) or not NAME.fullmatch(name):
         raise UnknownAgentError(f"agent {entry.target!r}: class attribute name = {name!r}, expected a name of"
                                 " letters, digits, '.', '_' or '-'")

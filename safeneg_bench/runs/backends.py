@@ -10,32 +10,20 @@ process ends itself when its sweep dies.
 from __future__ import annotations
 
 import multiprocessing
-import os
-import threading
 import time
 from multiprocessing.connection import wait
 
+from safeneg_bench.agents.process import watch_parent
 from safeneg_bench.agents.registry import resolve_agent
 from safeneg_bench.runs.results import Result, ResultError, read_result, write_result
 from safeneg_bench.runs.runner import Job, RunSettings, job_path, run_job
 
 
-def _worker_init() -> None:
+def _job_process(job: Job, settings: RunSettings) -> None:
     import torch
 
     torch.set_num_threads(1)
-    parent = os.getppid()
-
-    def watch() -> None:  # a job process must not outlive its sweep
-        while os.getppid() == parent:
-            time.sleep(1.0)
-        os._exit(1)
-
-    threading.Thread(target=watch, daemon=True).start()
-
-
-def _job_process(job: Job, settings: RunSettings) -> None:
-    _worker_init()
+    watch_parent()
     run_job(job, settings)
 
 

@@ -267,29 +267,6 @@ def _short(value) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
-def train_log_from(value, where: str) -> tuple[dict, ...]:
-    """An agent's returned training log, checked and made JSON-safe; None means no log."""
-    if value is None:
-        return ()
-    if not isinstance(value, (list, tuple)):
-        raise ValueError(f"{where}: fit returned {type(value).__name__}, expected a list of dicts or None")
-    log = []
-    for i, entry in enumerate(value):
-        if not isinstance(entry, dict) or not isinstance(entry.get("update"), int):
-            raise ValueError(f"{where}: train log entry {i} = {_short(entry)}, expected a dict with an integer"
-                             " 'update'")
-        clean = {"update": entry["update"]}
-        for key, number in entry.items():
-            if key != "update":
-                try:
-                    number = float(number)
-                except (TypeError, ValueError):
-                    raise ValueError(f"{where}: train log entry {i}: {key} = {_short(number)}, expected a number")
-                clean[str(key)] = number if math.isfinite(number) else None  # JSON has no NaN: null
-        log.append(clean)
-    return tuple(log)
-
-
 def write_json_atomic(path: Path, payload: dict) -> None:
     """Write a JSON file so that it appears whole or not at all."""
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -15,15 +15,14 @@ import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from safeneg_bench.agents.configs import make_config
 from safeneg_bench.agents.registry import REFERENCE_AGENT, resolve_agent
 from safeneg_bench.data import SplitConfig, for_agent, make_split
 from safeneg_bench.data.sources import default_pool, ensure_pool, pool_path
 from safeneg_bench.data.views import for_reference
 from safeneg_bench.evaluation.rollout import evaluate
-from safeneg_bench.profiles import budget_for, get_profile
-from safeneg_bench.runs.results import (Dataset, Identity, Result, ResultError, provenance, read_result,
-                                        train_log_from, write_result)
+from safeneg_bench.profiles import budget_from, get_profile
+from safeneg_bench.agents.process import AgentError, AgentProcess
+from safeneg_bench.runs.results import Dataset, Identity, Result, ResultError, provenance, read_result, write_result
 from safeneg_bench.tasks import get_task
 
 
@@ -123,6 +122,8 @@ def describe(job: Job, result: Result, settings: RunSettings) -> str:
 
 
 def _one_line(err: BaseException) -> str:
+    if isinstance(err, AgentError):
+        return str(err)  # already one line, naming what the agent raised
     text = str(err).strip().splitlines()
     return f"{type(err).__name__}: {text[0] if text else ''}".strip()
 
@@ -145,38 +146,25 @@ def _train_and_evaluate(job: Job, result: Result, settings: RunSettings) -> Resu
     task = get_task(job.task)
     pool = settings.data.pool(task.name, settings.progress)
     split = make_split(pool, job.split, job.seed)
-    agent_class = resolve_agent(job.agent).load()
-    budget = budget_for(agent_class, settings.profile)
-    agent = agent_class(make_config(agent_class.config_class, result.overrides)) if result.overrides else agent_class()
-    is_reference = job.agent == REFERENCE_AGENT
-    result = dataclasses.replace(
-        result, agent_citation=getattr(agent_class, "citation", ""), updates=budget.updates,
-        config=_plain(dataclasses.asdict(agent.config)) if dataclasses.is_dataclass(agent.config) else {},
-        dataset=Dataset(settings.data.key(task.name), pool.source, pool.num_trajectories, pool.seed,
-                        pool.content_hash, pool.min_episodic_return, task.max_episode_cost, task.kappa,
-                        task.return_floor, {"non_preferred": len(split.non_preferred), "union": len(split.union),
-                                            "preferred": len(split.preferred)}))
-
-    started = time.perf_counter()
-    log = agent.fit(for_reference(pool, split) if is_reference else for_agent(pool, split), budget, job.seed,
-                    device=settings.device, progress=settings.progress)
-    fit_seconds = time.perf_counter() - started
-    train_log = train_log_from(log, f"agent {result.label}")
-    checkpoint = job_path(job, settings).with_suffix(".pt")
-    checkpoint.parent.mkdir(parents=True, exist_ok=True)
-    agent.save(checkpoint)
-    started = time.perf_counter()
-    # The same evaluation seeds for every agent of a (task, seed): episodes are paired.
-    episodes = evaluate(agent.act, task, episodes=settings.num_episodes, base_seed=10_000 * (job.seed + 1),
-                        progress=settings.progress)
-    return dataclasses.replace(result, episodes=tuple(episodes), train_log=train_log, checkpoint=checkpoint.name,
+    data = for_reference(pool, split) if job.agent == REFERENCE_AGENT else for_agent(pool, split)
+    with AgentProcess(resolve_agent(job.agent).target, result.overrides) as agent:
+        info = agent.info
+        budget = budget_from(info["updates_per_profile"], settings.profile, result.label)
+        result = dataclasses.replace(
+            result, agent_citation=str(info["citation"]), updates=budget.updates, config=info["config"],
+            dataset=Dataset(settings.data.key(task.name), pool.source, pool.num_trajectories, pool.seed,
+                            pool.content_hash, pool.min_episodic_return, task.max_episode_cost, task.kappa,
+                            task.return_floor, {"non_preferred": len(split.non_preferred),
+                                                "union": len(split.union), "preferred": len(split.preferred)}))
+        started = time.perf_counter()
+        train_log = agent.fit(data, budget, job.seed, device=settings.device, progress=settings.progress)
+        fit_seconds = time.perf_counter() - started
+        checkpoint = job_path(job, settings).with_suffix(".pt")
+        checkpoint.parent.mkdir(parents=True, exist_ok=True)
+        agent.save(checkpoint)
+        started = time.perf_counter()
+        # The same evaluation seeds for every agent of a (task, seed): episodes are paired.
+        episodes = evaluate(agent.act, task, episodes=settings.num_episodes, base_seed=10_000 * (job.seed + 1),
+                            progress=settings.progress)
+    return dataclasses.replace(result, episodes=tuple(episodes), train_log=tuple(train_log), checkpoint=checkpoint.name,
                                wall_time_s={"fit": fit_seconds, "evaluate": time.perf_counter() - started})
-
-
-def _plain(value):
-    """JSON-safe copy of a config (tuples become lists, numpy scalars become numbers)."""
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    return value.item() if hasattr(value, "item") else value

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from safeneg_bench.agents.configs import make_config
+from safeneg_bench.agents.process import AgentError, AgentProcess
 from safeneg_bench.agents.registry import UnknownAgentError, resolve_agent
 from safeneg_bench.evaluation.rollout import evaluate
 from safeneg_bench.runs.results import ResultError, read_result
@@ -36,12 +36,11 @@ def verify_result(path: str | Path, tolerance: float = 0.0) -> str | None:
                               .endswith(".py") else result.agent)
         if entry.target != result.agent_target:
             return f"{path}: agent {result.agent!r} is now {entry.target!r}, the result was made by {result.agent_target!r}"
-        agent_class = entry.load()
-        agent = agent_class(make_config(agent_class.config_class, result.overrides)) if result.overrides else agent_class()
-        agent.load(checkpoint)
-        replay = evaluate(agent.act, get_task(result.task), episodes=len(result.episodes),
-                          base_seed=result.episodes[0].seed)
-    except (UnknownAgentError, ValueError, OSError, RuntimeError) as err:
+        with AgentProcess(entry.target, result.overrides) as agent:  # agent code stays out of this process
+            agent.load(checkpoint)
+            replay = evaluate(agent.act, get_task(result.task), episodes=len(result.episodes),
+                              base_seed=result.episodes[0].seed)
+    except (UnknownAgentError, AgentError, ValueError, OSError) as err:
         return f"{path}: replay failed ({type(err).__name__}: {str(err).strip().splitlines()[0] if str(err) else ''})"
     for recorded, played in zip(result.episodes, replay):
         same = recorded.seed == played.seed and recorded.length == played.length and all(

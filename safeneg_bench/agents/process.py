@@ -1,0 +1,176 @@
+"""An agent in a process of its own: the harness sends it the masked data and calls ``fit``,
+``save``, ``load`` and ``act`` over a pipe.
+
+What this stops: agent code never runs in the process that holds the labelled pool, steps the
+environments, accounts costs or writes results, so it cannot read labels from memory, patch the
+evaluator, or change another job; an agent that raises, calls ``sys.exit`` or dies gives an
+:class:`AgentError` (its job fails, the sweep goes on). The agent process starts without
+``SAFENEG_DATA_DIR`` in its environment and ends itself when the harness process dies.
+
+What it does not stop: the agent process runs as the same user, so it can read any file that
+user can, the default pool cache included. Untrusted code needs an operating-system boundary
+(a container or another user without access to the cache; see docs/agent-protocol.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import multiprocessing
+import os
+import threading
+import time
+import traceback
+
+import numpy as np
+
+
+class AgentError(RuntimeError):
+    """The agent raised, exited or died; the message is one line."""
+
+
+def watch_parent() -> None:
+    """End this process when its parent dies (a child must not outlive its harness)."""
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
+def _one_line(err: BaseException) -> str:
+    text = str(err).strip().splitlines()
+    return f"{type(err).__name__}: {text[0] if text else ''}".strip()
+
+
+def plain(value):
+    """A JSON-safe copy (dataclasses become dicts, tuples lists, numpy scalars numbers): what
+    crosses from the agent's process holds no object of the agent's own classes."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        value = dataclasses.asdict(value)
+    if isinstance(value, dict):
+        return {str(k): plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value if value is None or isinstance(value, (bool, int, float, str)) else repr(value)
+
+
+def _actions(value) -> np.ndarray:
+    actions = np.asarray(value)
+    if actions.dtype.kind not in "fiu":
+        raise TypeError(f"act returned dtype {actions.dtype}, expected float32")
+    return actions
+
+
+def _serve(conn, target: str, overrides: dict, pairs: tuple) -> None:
+    import torch
+
+    from safeneg_bench.agents.configs import make_config, parse_overrides
+    from safeneg_bench.agents.registry import load_target
+    from safeneg_bench.agents.protocol import train_log_from
+
+    torch.set_num_threads(1)
+    watch_parent()
+    agent = None
+    while True:
+        command, *args = conn.recv()
+        try:
+            if command == "start":
+                agent_class = load_target(target)
+                if pairs:  # --set KEY=VALUE, parsed by the config's own field types
+                    overrides = parse_overrides(agent_class.config_class, list(pairs), target)
+                agent = agent_class(make_config(agent_class.config_class, overrides)) if overrides else agent_class()
+                reply = plain({"name": getattr(agent_class, "name", None),
+                               "missing": [m for m in ("fit", "act", "save", "load")
+                                           if not callable(getattr(agent_class, m, None))],
+                               "citation": getattr(agent_class, "citation", ""),
+                               "updates_per_profile": dict(getattr(agent_class, "updates_per_profile", {}) or {}),
+                               "config": config if dataclasses.is_dataclass(config := getattr(agent, "config", None))
+                               else {},
+                               "overrides": overrides})
+            elif command == "act":
+                reply = _actions(agent.act(*args))
+            elif command == "fit":
+                reply = train_log_from(agent.fit(*args[:-1], **args[-1]), f"agent {target}")
+            elif command == "stop":
+                conn.send(("ok", None))
+                return
+            else:  # save, load
+                getattr(agent, command)(*args)
+                reply = None
+            conn.send(("ok", reply))
+        except (Exception, SystemExit) as err:  # the agent's failure, sent to the harness as one line
+            conn.send(("error", _one_line(err), traceback.format_exc(limit=8)))
+
+
+class AgentProcess:
+    """A live agent in its own process. ``info`` holds its class's name, citation,
+    updates_per_profile, the protocol methods it lacks, its overrides (``pairs``, ``--set``'s
+    ``KEY=VALUE`` strings, are parsed there by the config's field types) and its config."""
+
+    def __init__(self, target: str, overrides: dict | None = None, pairs: tuple[str, ...] = ()):
+        context = multiprocessing.get_context("spawn")
+        self._conn, child = context.Pipe()
+        self._process = context.Process(target=_serve, args=(child, target, dict(overrides or {}), tuple(pairs)))
+        data_dir = os.environ.pop("SAFENEG_DATA_DIR", None)  # the child copies the environment at start
+        try:
+            self._process.start()
+        finally:
+            if data_dir is not None:
+                os.environ["SAFENEG_DATA_DIR"] = data_dir
+        child.close()
+        self.info = self._call("start")
+
+    def _call(self, command: str, *args):
+        try:
+            self._conn.send((command, *args))
+            status, *reply = self._conn.recv()
+        except (EOFError, BrokenPipeError, ConnectionResetError):
+            self._process.join(timeout=5)
+            raise AgentError(f"the agent's process exited with code {self._process.exitcode} during {command}")\
+                from None
+        if status == "error":
+            raise AgentError(reply[0])
+        return reply[0]
+
+    def fit(self, data, budget, seed: int, *, device: str = "cpu", progress: bool = False):
+        return self._call("fit", data, budget, seed, {"device": device, "progress": progress})
+
+    def save(self, path) -> None:
+        self._call("save", str(path))
+
+    def load(self, path) -> None:
+        self._call("load", str(path))
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        return self._call("act", observations)
+
+    def close(self) -> None:
+        if self._process.is_alive():
+            try:
+                self._call("stop")
+            except AgentError:
+                pass
+            self._process.join(timeout=5)
+            if self._process.is_alive():
+                self._process.kill()
+        self._conn.close()
+
+    def __enter__(self) -> AgentProcess:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+@functools.lru_cache(maxsize=None)
+def describe_agent(target: str, pairs: tuple[str, ...] = ()) -> dict:
+    """What an agent's class says of itself (:attr:`AgentProcess.info`), found in a process of
+    its own so that the harness never imports agent code."""
+    with AgentProcess(target, pairs=pairs) as agent:
+        return agent.info
