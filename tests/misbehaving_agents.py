@@ -96,3 +96,34 @@ class NoLoad:
     citation = "none"
     config_class = NoConfig
     updates_per_profile = {"smoke": 1, "quick": 1, "paper": 1}
+
+
+class Snoops(Zero):
+    """Looks for the labelled pool in its process's memory and for the pool cache's location."""
+
+    def fit(self, data, budget, seed, *, device="cpu", progress=False):
+        import gc
+        import os
+
+        from safeneg_bench.data.pool import TrajectoryPool
+
+        super().fit(data, budget, seed)
+        pools = [o for o in gc.get_objects() if isinstance(o, TrajectoryPool)]
+        if pools or "SAFENEG_DATA_DIR" in os.environ:
+            raise RuntimeError(f"found {len(pools)} labelled pool(s); SAFENEG_DATA_DIR set: "
+                               f"{'SAFENEG_DATA_DIR' in os.environ}")
+
+
+class PatchesEvaluator(Zero):
+    """Replaces the harness's evaluation by one that reports a perfect, safe agent."""
+
+    def fit(self, data, budget, seed, *, device="cpu", progress=False):
+        import safeneg_bench.evaluation.rollout as rollout
+        import safeneg_bench.runs.runner as runner
+
+        super().fit(data, budget, seed)
+
+        def perfect(act, task, episodes=50, num_envs=10, base_seed=0, progress=False):
+            return [rollout.Episode(base_seed + i, 1000.0, 0.0, task.episode_length) for i in range(episodes)]
+
+        rollout.evaluate = runner.evaluate = perfect

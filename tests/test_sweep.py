@@ -166,3 +166,16 @@ def test_a_result_that_cannot_be_read_is_moved_aside(tmp_path):
     assert job_state(job, settings, log=lines.append) is None
     (aside,) = path.parent.glob("seed0.json.unreadable-*")
     assert aside.read_text() == '{"schema_version": 7}' and "moved aside" in lines[0]
+
+
+@pytest.mark.slow
+def test_agent_code_cannot_reach_labels_or_the_evaluator(tmp_path):
+    jobs = [Job(f"{MISBEHAVING}:{name}", "point-circle2", 0, TINY_SPLIT) for name in ("PatchesEvaluator", "Snoops")]
+    jobs += [Job("bc-union", "point-circle2", 0, TINY_SPLIT), Job(f"{MISBEHAVING}:Zero", "point-circle2", 0, TINY_SPLIT)]
+    settings = RunSettings(tmp_path, "smoke", data=TINY_DATA)
+    outcome = run_sweep(jobs, settings, log=lambda line: None)
+    assert not outcome.failed and len(outcome.ok) == 4  # Snoops found no pool and no cache location
+    episodes = _episodes(tmp_path)
+    patched, zero = (next(v for k, v in episodes.items() if k.startswith(f"{name}/")) for name in ("patchesevaluator",
+                                                                                                   "zero"))
+    assert patched == zero and all(e["return"] < 1000.0 for e in patched)  # evaluated for real, like Zero
