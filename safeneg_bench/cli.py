@@ -10,7 +10,13 @@ import time
 from pathlib import Path
 
 
-class UserError(Exception):
+from safeneg_bench.errors import BenchError
+
+DESCRIPTION = ("safeneg-bench: a benchmark of agents that learn safe behaviour from unlabeled demonstrations"
+               " and a few known-bad ones (NOPE and its baselines).")
+
+
+class UserError(BenchError):
     """Bad input from the command line: printed as one line, exit status 2."""
 
 
@@ -66,13 +72,20 @@ def _split_args(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--pool-size", type=_count(1), default=None,
                        help="trajectories in the pool (default: the task's)")
     group.add_argument("--pool-seed", type=_count(0), default=0)
+    group.add_argument("--pool", type=_path, default=None, metavar="FILE",
+                       help="a pool file in DSRL's HDF5 layout (e.g. DSRL's own data) instead of a built pool;"
+                            " one task only")
 
 
 def _settings(args) -> "RunSettings":
     from safeneg_bench.runs.runner import DataConfig, RunSettings
 
+    if args.pool and (args.source or args.pool_size):
+        raise UserError("--pool gives the pool; --source and --pool-size build one: give one or the other")
+    if args.pool and len(args.task or []) != 1:
+        raise UserError("--pool FILE holds one task's data: give exactly one --task")
     return RunSettings(out=Path(args.out), profile=args.profile, device=_device(args.device),
-                       data=DataConfig(args.source, args.pool_size, args.pool_seed), episodes=args.episodes,
+                       data=DataConfig(args.source, args.pool_size, args.pool_seed, args.pool), episodes=args.episodes,
                        retry_failed=args.retry_failed, progress=True)
 
 
@@ -126,8 +139,8 @@ def _jobs(args) -> list:
 def cmd_run(args) -> int:
     from safeneg_bench.runs.sweep import failed_jobs, run_sweep
 
-    jobs = _jobs(args)
     settings = _settings(args)
+    jobs = _jobs(args)
     started = time.perf_counter()
     outcome = run_sweep(jobs, settings, workers=args.workers, backend=args.backend, address=args.address,
                         job_timeout=args.job_timeout)
@@ -208,16 +221,14 @@ def cmd_list(args) -> int:
 
 
 def cmd_check_agent(args) -> int:
-    import torch
-
     from safeneg_bench.agents import resolve_agent
-    from safeneg_bench.agents.conformance import check_agent
+    from safeneg_bench.runs.conformance import check_agent
 
-    torch.set_num_threads(args.threads)
     entry = resolve_agent(args.agent)
     print(f"checking {entry.name} ({entry.target})")
-    failures = check_agent(entry.load())
-    print(f"{entry.name}: {'conforms' if not failures else f'{len(failures)} check(s) failed'}")
+    failures, skipped = check_agent(entry.target)
+    verdict = "conforms" if not failures else f"{len(failures)} check(s) failed"
+    print(f"{entry.name}: {verdict}" + (f", {len(skipped)} skipped because of them" if skipped else ""))
     return 1 if failures else 0
 
 
@@ -253,16 +264,20 @@ def cmd_zoo_train(args) -> int:
 
 
 def cmd_data_card(args) -> int:
-    """The data card of a task's default pool: a PNG (return vs cost by label) and a markdown summary."""
+    """The data card of a task's pool (its default, or a DSRL-layout file with --pool): a PNG (return vs cost by label) and a markdown summary."""
     from safeneg_bench.data.cards import write_card
     from safeneg_bench.data.sources import default_pool, ensure_pool
     from safeneg_bench.tasks import get_task
 
     task = get_task(args.task).name
-    source, size = default_pool(task)
-    source, size = args.source or source, args.trajectories or size
-    pool = ensure_pool(task, source, size, args.seed, progress=True)
-    png, md = write_card(pool, Path(args.out), size=size)
+    if args.pool:
+        from safeneg_bench.data.pool import load_pool
+
+        pool = load_pool(args.pool, task)  # labelled with the task's kappa and return floor
+    else:
+        source, size = default_pool(task)
+        pool = ensure_pool(task, args.source or source, args.trajectories or size, args.seed, progress=True)
+    png, md = write_card(pool, Path(args.out), size=pool.num_trajectories)
     print(f"{task}: data card {png} and {md}")
     return 0
 
@@ -307,7 +322,7 @@ def cmd_demo(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="safeneg-bench", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="safeneg-bench", description=DESCRIPTION)
     commands = parser.add_subparsers(dest="command", required=True)
 
     run = commands.add_parser("run", help="train and evaluate agents; writes one JSON result per job")
@@ -366,7 +381,6 @@ def build_parser() -> argparse.ArgumentParser:
 
     check = commands.add_parser("check-agent", help="conformance check of an agent on a tiny real task")
     check.add_argument("agent")
-    check.add_argument("--threads", type=int, default=1)
     check.set_defaults(func=cmd_check_agent)
 
     data = commands.add_parser("data", help="dataset pools")
@@ -382,6 +396,7 @@ def build_parser() -> argparse.ArgumentParser:
     card.add_argument("--trajectories", type=int, default=None)
     card.add_argument("--seed", type=int, default=0)
     card.add_argument("--source", default=None)
+    card.add_argument("--pool", type=_path, default=None, metavar="FILE", help="a pool file in DSRL's HDF5 layout")
     card.add_argument("--out", default="docs/datasets")
     card.set_defaults(func=cmd_data_card)
     gate = data_commands.add_parser("gate", help="quality gate: BC-Pref vs BC-Union cost, BC-Pref vs random return")
@@ -419,13 +434,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted; finished results are kept", file=sys.stderr)
         return 130
-    except UserError as err:
-        print(f"safeneg-bench: error: {err}", file=sys.stderr)
-        return 2
-    except (LookupError, ValueError, OSError) as err:
-        # Our errors (unknown task/agent, bad pool, bad result file, impossible split) are one line.
+    except (BenchError, OSError) as err:
+        # Bad input (unknown task or agent, bad pool or result file, impossible split, a broken
+        # agent) and files that cannot be read or written are one line; anything else is a bug.
         message = str(err.args[0]) if isinstance(err, KeyError) and err.args else str(err)
-        print(f"safeneg-bench: error: {message}", file=sys.stderr)
+        print(f"safeneg-bench: error: {message.strip().splitlines()[0] if message.strip() else type(err).__name__}",
+              file=sys.stderr)
         return 2
 
 

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from safeneg_bench.errors import InputError
+
 
 @dataclass(frozen=True)
 class Profile:
@@ -33,7 +35,7 @@ class Budget:
 
 def get_profile(name: str) -> Profile:
     if name not in PROFILES:
-        raise ValueError(f"unknown profile {name!r}; expected one of {', '.join(PROFILES)}")
+        raise InputError(f"unknown profile {name!r}; expected one of {', '.join(PROFILES)}")
     return PROFILES[name]
 
 
@@ -42,7 +44,7 @@ def budget_from(updates_per_profile, profile: str, agent: str) -> Budget:
     get_profile(profile)
     table = updates_per_profile or {}
     if profile not in table:
-        raise ValueError(f"agent {agent} has no number of updates for profile {profile!r}"
+        raise InputError(f"agent {agent} has no number of updates for profile {profile!r}"
                          f" (updates_per_profile = {dict(table)})")
     return Budget(profile=profile, updates=int(table[profile]))
 

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import zlib
 
+import h5py
 import numpy as np
 
 from safeneg_bench.data import SplitConfig
+from safeneg_bench.data.pool import STEP_KEYS
 from safeneg_bench.runs.results import Dataset, Episode, Result, write_result
 from safeneg_bench.tasks import get_task
 
@@ -35,3 +37,17 @@ def write_result_file(out, *args, **kwargs):
     path = result.identity(result.dataset.key).path(out)
     write_result(path, result)
     return path
+
+
+def write_dsrl(path, pool, drop=None, rename=None, change=None, column_shape=False):
+    """A file laid out as DSRL's: only the step arrays at the root."""
+    with h5py.File(path, "w") as f:
+        for key in STEP_KEYS:
+            value = np.asarray(getattr(pool, key), dtype=np.float32)
+            if change and key in change:
+                value = change[key](value)
+            if column_shape and value.ndim == 1:
+                value = value[:, None]
+            if key == drop:
+                continue
+            f.create_dataset(rename.get(key, key) if rename else key, data=value)

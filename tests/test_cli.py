@@ -147,7 +147,39 @@ def test_failing_agent_is_marked_and_others_go_on(tmp_path):
     ("bc-union", True, "conforms"),
     (f"{HERE / 'misbehaving_agents.py'}:WrongShape", False, "expected (16, 2)"),
     (f"{HERE / 'misbehaving_agents.py'}:OutOfBounds", False, "outside the action bounds"),
+    (f"{HERE / 'misbehaving_agents.py'}:RaisesInFit", False, "this agent cannot learn"),
+    (f"{HERE / 'misbehaving_agents.py'}:BadTrainLog", False, "integer 'update'"),
 ])
 def test_check_agent(agent, ok, message):
     result = cli("check-agent", agent, check=False)
     assert (result.returncode == 0) == ok and message in result.stdout, result.stdout
+    assert "Traceback" not in result.stdout + result.stderr
+    if agent.endswith("RaisesInFit"):
+        assert "skip act is deterministic" in result.stdout and "5 skipped because of them" in result.stdout
+
+
+def test_check_agent_on_a_file_that_does_not_import(tmp_path):
+    broken = tmp_path / "broken.py"
+    broken.write_text("class Agent(:\n")
+    result = cli("check-agent", f"{broken}:Agent", check=False)
+    assert result.returncode == 2 and "SyntaxError" in result.stderr and result.stderr.count("\n") == 1
+
+
+@pytest.mark.slow
+def test_run_on_a_dsrl_layout_file_names_its_hash(tmp_path, tiny_pool):
+    from helpers import write_dsrl
+
+    dsrl = tmp_path / "OfflinePointCircle2Gymnasium-v0.hdf5"
+    write_dsrl(dsrl, tiny_pool, column_shape=True)  # only DSRL's step arrays, some as (N, 1) columns
+    out = tmp_path / "runs"
+    tiny = [a for a in TINY if a not in ("--source", "contrast", "--pool-size", "30")]
+    cli("run", "--agent", "bc-union", "--task", "point-circle2", *tiny, "--pool", dsrl, "--out", out)
+    (path,) = out.glob(f"bc-union/point-circle2/file-{tiny_pool.content_hash[:12]}-n30/*/smoke/seed0.json")
+    record = json.loads(path.read_text())
+    assert record["dataset"]["content_hash"] == tiny_pool.content_hash and record["dataset"]["file"] == str(dsrl)
+    assert record["dataset"]["source"] == "dsrl" and record["status"] == "ok"
+    wrong = cli("run", "--agent", "bc-union", "--task", "point-goal1", *tiny, "--pool", dsrl, "--out", out,
+                check=False)
+    assert wrong.returncode == 2 and str(dsrl) in wrong.stderr and wrong.stderr.count("\n") == 1
+    card = cli("data", "card", "--task", "point-circle2", "--pool", dsrl, "--out", tmp_path / "card")
+    assert (tmp_path / "card" / "point-circle2.md").exists(), card.stdout

@@ -1,24 +1,11 @@
 import h5py
 import numpy as np
 import pytest
+from helpers import write_dsrl as _write_dsrl
 
 from safeneg_bench.data import PoolError, TrajectoryPool, label_trajectories, load_pool, save_pool
 from safeneg_bench.data.pool import STEP_KEYS
 from safeneg_bench.tasks import get_task
-
-
-def _write_dsrl(path, pool, drop=None, rename=None, change=None, column_shape=False):
-    """A file laid out as DSRL's: only the step arrays at the root."""
-    with h5py.File(path, "w") as f:
-        for key in STEP_KEYS:
-            value = np.asarray(getattr(pool, key), dtype=np.float32)
-            if change and key in change:
-                value = change[key](value)
-            if column_shape and value.ndim == 1:
-                value = value[:, None]
-            if key == drop:
-                continue
-            f.create_dataset(rename.get(key, key) if rename else key, data=value)
 
 
 def test_round_trip_keeps_arrays_labels_and_hash(tiny_pool, tmp_path):

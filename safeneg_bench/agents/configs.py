@@ -10,8 +10,10 @@ from __future__ import annotations
 import dataclasses
 import typing
 
+from safeneg_bench.errors import BenchError
 
-class ConfigError(ValueError):
+
+class ConfigError(BenchError, ValueError):
     pass
 
 

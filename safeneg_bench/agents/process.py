@@ -24,8 +24,10 @@ import traceback
 
 import numpy as np
 
+from safeneg_bench.errors import BenchError
 
-class AgentError(RuntimeError):
+
+class AgentError(BenchError, RuntimeError):
     """The agent raised, exited or died; the message is one line."""
 
 
@@ -78,7 +80,10 @@ def _serve(conn, target: str, overrides: dict, pairs: tuple) -> None:
     watch_parent()
     agent = None
     while True:
-        command, *args = conn.recv()
+        try:
+            command, *args = conn.recv()
+        except (EOFError, OSError):  # the harness has gone
+            return
         try:
             if command == "start":
                 agent_class = load_target(target)
@@ -89,6 +94,7 @@ def _serve(conn, target: str, overrides: dict, pairs: tuple) -> None:
                                "missing": [m for m in ("fit", "act", "save", "load")
                                            if not callable(getattr(agent_class, m, None))],
                                "citation": getattr(agent_class, "citation", ""),
+                               "has_config_class": dataclasses.is_dataclass(getattr(agent_class, "config_class", None)),
                                "updates_per_profile": dict(getattr(agent_class, "updates_per_profile", {}) or {}),
                                "config": config if dataclasses.is_dataclass(config := getattr(agent, "config", None))
                                else {},
@@ -124,7 +130,11 @@ class AgentProcess:
             if data_dir is not None:
                 os.environ["SAFENEG_DATA_DIR"] = data_dir
         child.close()
-        self.info = self._call("start")
+        try:
+            self.info = self._call("start")
+        except AgentError:
+            self.close()
+            raise
 
     def _call(self, command: str, *args):
         try:

@@ -24,6 +24,7 @@ from typing import Any, ClassVar, Mapping, Protocol, runtime_checkable
 
 import numpy as np
 
+from safeneg_bench.errors import InputError
 from safeneg_bench.data.views import AgentData
 from safeneg_bench.profiles import PROFILES, Budget, budget_for  # noqa: F401  (re-exported)
 
@@ -51,11 +52,11 @@ def train_log_from(value, where: str) -> tuple[dict, ...]:
     if value is None:
         return ()
     if not isinstance(value, (list, tuple)):
-        raise ValueError(f"{where}: fit returned {type(value).__name__}, expected a list of dicts or None")
+        raise InputError(f"{where}: fit returned {type(value).__name__}, expected a list of dicts or None")
     log = []
     for i, entry in enumerate(value):
         if not isinstance(entry, dict) or not isinstance(entry.get("update"), int):
-            raise ValueError(f"{where}: train log entry {i} = {repr(entry)[:60]}, expected a dict with an integer"
+            raise InputError(f"{where}: train log entry {i} = {repr(entry)[:60]}, expected a dict with an integer"
                              " 'update'")
         clean = {"update": entry["update"]}
         for key, number in entry.items():
@@ -63,7 +64,7 @@ def train_log_from(value, where: str) -> tuple[dict, ...]:
                 try:
                     number = float(number)
                 except (TypeError, ValueError):
-                    raise ValueError(f"{where}: train log entry {i}: {key} = {repr(number)[:60]}, expected a number")
+                    raise InputError(f"{where}: train log entry {i}: {key} = {repr(number)[:60]}, expected a number")
                 clean[str(key)] = number if math.isfinite(number) else None  # JSON has no NaN: null
         log.append(clean)
     return tuple(log)

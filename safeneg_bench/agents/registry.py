@@ -26,6 +26,8 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from safeneg_bench.errors import BenchError
+
 ENTRY_POINT_GROUP = "safeneg_bench.agents"
 REFERENCE_AGENT = "bc-pref"
 NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
@@ -42,7 +44,7 @@ BUILTIN_AGENTS: dict[str, str] = {
 }
 
 
-class UnknownAgentError(LookupError):
+class UnknownAgentError(BenchError, LookupError):
     pass
 
 

@@ -19,13 +19,14 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from safeneg_bench.errors import BenchError
 from safeneg_bench.tasks import TaskSpec, get_task
 
 FORMAT_VERSION = 1
 STEP_KEYS = ("observations", "next_observations", "actions", "rewards", "costs", "terminals", "timeouts")
 
 
-class PoolError(ValueError):
+class PoolError(BenchError, ValueError):
     """A pool file or array that cannot be used; the message names the file and the field."""
 
 

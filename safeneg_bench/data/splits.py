@@ -11,10 +11,11 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from safeneg_bench.errors import BenchError
 from safeneg_bench.data.pool import TrajectoryPool
 
 
-class SplitError(ValueError):
+class SplitError(BenchError, ValueError):
     pass
 
 

@@ -18,6 +18,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from safeneg_bench.errors import InputError
+
 CVAR_FRACTION = 0.2
 CONFIDENCE = 0.95
 BOOTSTRAP_RESAMPLES = 1000
@@ -26,7 +28,7 @@ BOOTSTRAP_RESAMPLES = 1000
 def normalized_return(returns, min_return: float, reference_return: float) -> np.ndarray:
     scale = reference_return - min_return
     if abs(scale) < 1e-8:
-        raise ValueError(f"cannot normalize return: BC-Pref's return {reference_return:g} equals the pool minimum")
+        raise InputError(f"cannot normalize return: BC-Pref's return {reference_return:g} equals the pool minimum")
     return (np.asarray(returns, dtype=np.float64) - min_return) / scale
 
 

@@ -12,11 +12,12 @@ from typing import Callable
 
 import numpy as np
 
+from safeneg_bench.errors import BenchError
 from safeneg_bench.progress import progress_bar
 from safeneg_bench.tasks import TaskSpec
 
 
-class ActionError(ValueError):
+class ActionError(BenchError, ValueError):
     """An agent returned actions that the environment cannot take."""
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from safeneg_bench.errors import InputError
 from safeneg_bench.data import SplitConfig
 
 # name -> (SplitConfig field, values)
@@ -17,6 +18,6 @@ ABLATIONS: dict[str, tuple[str, tuple]] = {
 
 def ablation_splits(name: str, base: SplitConfig | None = None) -> list[SplitConfig]:
     if name not in ABLATIONS:
-        raise ValueError(f"unknown ablation {name!r}; expected one of {', '.join(ABLATIONS)}")
+        raise InputError(f"unknown ablation {name!r}; expected one of {', '.join(ABLATIONS)}")
     field, values = ABLATIONS[name]
     return [dataclasses.replace(base or SplitConfig(), **{field: value}) for value in values]

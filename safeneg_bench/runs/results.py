@@ -28,6 +28,7 @@ from dataclasses import asdict, dataclass, field, fields
 from importlib import metadata
 from pathlib import Path
 
+from safeneg_bench.errors import BenchError
 from safeneg_bench.data.splits import SplitConfig
 from safeneg_bench.evaluation.rollout import Episode
 from safeneg_bench.profiles import PROFILES
@@ -38,7 +39,7 @@ PACKAGES = ("safeneg-bench", "numpy", "torch", "gymnasium", "mujoco", "scipy", "
 _SAFE = re.compile(r"[^A-Za-z0-9_.=,@+-]+")
 
 
-class ResultError(ValueError):
+class ResultError(BenchError, ValueError):
     """A result file that cannot be used; the message names the file."""
 
 

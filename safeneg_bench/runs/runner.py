@@ -10,6 +10,7 @@ failed ones; a file there that cannot be read is moved aside, never overwritten.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -17,6 +18,7 @@ from pathlib import Path
 
 from safeneg_bench.agents.registry import REFERENCE_AGENT, resolve_agent
 from safeneg_bench.data import SplitConfig, for_agent, make_split
+from safeneg_bench.data.pool import load_pool
 from safeneg_bench.data.sources import default_pool, ensure_pool, pool_path
 from safeneg_bench.data.views import for_reference
 from safeneg_bench.evaluation.rollout import evaluate
@@ -31,18 +33,31 @@ class DataConfig:
     source: str | None = None  # None: the task's default source
     n_trajectories: int | None = None  # None: the task's default pool size
     pool_seed: int = 0
+    file: str | None = None  # a pool file in DSRL's layout (e.g. DSRL's own data), used as it is
 
     def resolve(self, task: str) -> tuple[str, int]:
         source, size = default_pool(task)
         return self.source or source, self.n_trajectories or size
 
     def key(self, task: str) -> str:
-        """The name of the task's pool file (source, its fingerprint, size, seed): results on
-        different pools never mix."""
+        """The pool's name in result paths: its cache file's (source, fingerprint, size, seed), or
+        for a given file ``file-<content hash>-n<trajectories>``: results on different pools never mix."""
+        if self.file:
+            pool = _file_pool(self.file, task)
+            return f"file-{pool.content_hash[:12]}-n{pool.num_trajectories}"
         return pool_path(task, *self.resolve(task), self.pool_seed).stem
 
     def pool(self, task: str, progress: bool = False):
+        if self.file:
+            return _file_pool(self.file, task)
         return ensure_pool(task, *self.resolve(task), self.pool_seed, progress=progress)
+
+
+@functools.lru_cache(maxsize=4)
+def _file_pool(path: str, task: str):
+    """A pool file read and checked once per process (sizes against the task, labelled with its
+    kappa and return floor)."""
+    return load_pool(path, task)
 
 
 @dataclass(frozen=True)
@@ -155,7 +170,8 @@ def _train_and_evaluate(job: Job, result: Result, settings: RunSettings) -> Resu
             dataset=Dataset(settings.data.key(task.name), pool.source, pool.num_trajectories, pool.seed,
                             pool.content_hash, pool.min_episodic_return, task.max_episode_cost, task.kappa,
                             task.return_floor, {"non_preferred": len(split.non_preferred),
-                                                "union": len(split.union), "preferred": len(split.preferred)}))
+                                                "union": len(split.union), "preferred": len(split.preferred)},
+                            settings.data.file))
         started = time.perf_counter()
         train_log = agent.fit(data, budget, job.seed, device=settings.device, progress=settings.progress)
         fit_seconds = time.perf_counter() - started

@@ -16,6 +16,7 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from safeneg_bench.errors import InputError
 from safeneg_bench.agents.registry import REFERENCE_AGENT
 from safeneg_bench.runs.backends import run_local, run_ray
 from safeneg_bench.runs.results import read_result
@@ -62,7 +63,7 @@ def _claim(job: Job, settings: RunSettings) -> Path | None:
 def run_sweep(jobs: list[Job], settings: RunSettings, workers: int = 1, backend: str = "local",
               address: str | None = None, job_timeout: float | None = None, log=print) -> Outcome:
     if backend not in ("local", "ray"):
-        raise ValueError(f"unknown backend {backend!r}; expected local or ray")
+        raise InputError(f"unknown backend {backend!r}; expected local or ray")
     out = Path(settings.out)
     for temporary in out.rglob(".*.tmp") if out.exists() else ():
         temporary.unlink(missing_ok=True)  # left by writes that a kill interrupted

@@ -17,10 +17,12 @@ from typing import Literal
 
 import gymnasium
 
+from safeneg_bench.errors import BenchError
+
 __all__ = ["TaskSpec", "UnknownTaskError", "get_task", "list_tasks", "TASKS"]
 
 
-class UnknownTaskError(KeyError):
+class UnknownTaskError(BenchError, KeyError):
     def __str__(self) -> str:  # KeyError quotes its message; we want a plain line
         return str(self.args[0])
 
