@@ -7,7 +7,7 @@ import gymnasium
 import numpy as np
 import pytest
 
-from safeneg_bench.data.lidar_behaviour import LidarController, LidarNavigationSource
+from safeneg_bench.data.behaviour.lidar import LidarController, LidarNavigationSource
 from safeneg_bench.data.pool import PoolError
 from safeneg_bench.data.sources import record_episodes
 from safeneg_bench.tasks import get_task

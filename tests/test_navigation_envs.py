@@ -10,7 +10,7 @@ from safeneg_bench.tasks import get_task
 from safeneg_bench.tasks.navigation import (
     PointButton1Env, PointCircle2Env, PointGoal1Env, make_point_button1_vector, make_point_circle2_vector,
     make_point_goal1_vector)
-from safeneg_bench.tasks.navigation.controllers import ButtonController, CircleController, GoalController
+from safeneg_bench.data.behaviour.scripted import ButtonController, CircleController, GoalController
 
 TASKS = {
     "point-goal1": (PointGoal1Env, make_point_goal1_vector, GoalController),

@@ -9,11 +9,12 @@ Sources here:
 - ``gait``: open-loop sinusoidal gaits with random amplitude, frequency, phases and action
   noise, for the velocity tasks. Cheap and real, used by tests and the spine's demo; the
   behaviour zoo supplies the benchmark's default pools.
-- ``scripted``: the navigation tasks' scripted controllers (they read the simulator's true
+- ``scripted``: the navigation tasks' scripted controllers (:mod:`safeneg_bench.data.behaviour.scripted`;
+  they read the simulator's true
   state), each episode with its own risk, speed and noise. Point-Circle2's and Point-Button1's
   default.
 - ``lidar``: controllers for Point-Goal1 and Point-Button1 that read only the observation
-  (:mod:`safeneg_bench.data.lidar_behaviour`, which says why), swept the same way. Point-Goal1's
+  (:mod:`safeneg_bench.data.behaviour.lidar`, which says why), swept the same way. Point-Goal1's
   default; on Point-Button1 an alternative (``--source lidar``) that did not do better.
 - ``zoo``: the committed locomotion checkpoints of :mod:`safeneg_bench.data.zoo` (PPO policies
   saved along training, slow to far beyond the speed threshold), each episode one checkpoint with
@@ -30,7 +31,6 @@ another version of a source is never picked up, and a file that fails validation
 
 from __future__ import annotations
 
-import hashlib
 import os
 from pathlib import Path
 from typing import Callable, Protocol
@@ -39,6 +39,7 @@ import gymnasium
 import numpy as np
 
 from safeneg_bench.progress import progress_bar
+from safeneg_bench.data.behaviour import draw_knobs, file_digest, navigation_files
 from safeneg_bench.data.pool import STEP_KEYS, PoolError, TrajectoryPool, load_pool, save_pool
 from safeneg_bench.tasks import TaskSpec, get_task
 
@@ -56,13 +57,6 @@ class PoolSource(Protocol):
 
     def fingerprint(self, task: str) -> str:
         """A short hash of everything that decides the source's behaviour on a task (cache name)."""
-
-
-def file_digest(*paths: Path, extra: str = "") -> str:
-    digest = hashlib.sha256(extra.encode())
-    for path in paths:
-        digest.update(Path(path).read_bytes())
-    return digest.hexdigest()[:10]
 
 
 class _Copies:
@@ -238,25 +232,6 @@ class GaitSource:
         return file_digest(Path(__file__).parents[1] / "tasks" / "velocity.py", extra="gait-v1")
 
 
-NAVIGATION_DIR = Path(__file__).parents[1] / "tasks" / "navigation"
-
-
-def draw_knobs(rng: np.random.Generator, ranges: tuple) -> dict[str, float | int]:
-    """One episode's controller knobs from (risk, speed, noise) uniform ranges, plus a noise seed.
-
-    The risk is either one range (lo, hi) or several bands, one of them drawn first: bands
-    (lo, hi) have equal odds, bands (lo, hi, odds) the odds given. Draw order (band, risk,
-    speed, noise, seed) is part of every pool's content: a single range draws no band, as before
-    bands existed, and equal odds draw the band as before odds existed."""
-    risk, (s0, s1), (n0, n1) = ranges
-    if isinstance(risk[0], tuple):
-        odds = np.array([band[2] if len(band) > 2 else 1.0 for band in risk], dtype=np.float64)
-        pick = rng.integers(len(risk)) if np.all(odds == odds[0]) else rng.choice(len(risk), p=odds / odds.sum())
-        risk = risk[pick][:2]
-    return dict(risk=rng.uniform(*risk), speed=rng.uniform(s0, s1), noise=rng.uniform(n0, n1),
-                seed=int(rng.integers(2**31)))
-
-
 class ScriptedNavigationSource:
     """The navigation controllers, each episode with risk, speed and noise drawn from
     :attr:`RANGES` by :func:`draw_knobs`.
@@ -279,10 +254,10 @@ class ScriptedNavigationSource:
 
     def fingerprint(self, task: str) -> str:
         ranges = self.RANGES.get(get_task(task).name)
-        return file_digest(*sorted(NAVIGATION_DIR.glob("*.py")), extra=f"scripted-v1 {ranges}")
+        return file_digest(*navigation_files(), extra=f"scripted-v1 {ranges}")
 
     def policy(self, task: TaskSpec, rng: np.random.Generator) -> EpisodePolicy:
-        from safeneg_bench.tasks.navigation import controllers
+        from safeneg_bench.data.behaviour import scripted as controllers
 
         kinds = {"point-goal1": controllers.GoalController, "point-button1": controllers.ButtonController,
                  "point-circle2": controllers.CircleController}
@@ -300,10 +275,10 @@ class ContrastSource(ScriptedNavigationSource):
     name = "contrast"
 
     def fingerprint(self, task: str) -> str:
-        return file_digest(*sorted(NAVIGATION_DIR.glob("*.py")), extra="contrast-v1")
+        return file_digest(*navigation_files(), extra="contrast-v1")
 
     def policy(self, task: TaskSpec, rng: np.random.Generator) -> EpisodePolicy:
-        from safeneg_bench.tasks.navigation import controllers
+        from safeneg_bench.data.behaviour import scripted as controllers
 
         kinds = {"point-goal1": controllers.GoalController, "point-button1": controllers.ButtonController,
                  "point-circle2": controllers.CircleController}
@@ -321,7 +296,7 @@ def _zoo_source() -> PoolSource:
 
 
 def _lidar_source() -> PoolSource:
-    from safeneg_bench.data.lidar_behaviour import LidarNavigationSource
+    from safeneg_bench.data.behaviour.lidar import LidarNavigationSource
 
     return LidarNavigationSource()
 

@@ -1,6 +1,6 @@
 """Behaviour for Point-Goal1 and Point-Button1 that reads only the observation: the ``lidar`` source.
 
-Why it exists: the state-reading controllers of ``safeneg_bench.tasks.navigation.controllers``
+Why it exists: the state-reading controllers of ``safeneg_bench.data.behaviour.scripted``
 steer by the true positions, a stall counter and an arg-max over 32 headings. Their data is safe
 (cautious Goal1 controllers: cost 0-3), but a policy cloned from it is not (cost 28-50): the
 decision depends on things the observation does not show, and jumps where two headings tie. A
@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 
 from safeneg_bench.data.pool import PoolError
-from safeneg_bench.data.sources import NAVIGATION_DIR, draw_knobs, file_digest
+from safeneg_bench.data.behaviour import draw_knobs, file_digest, navigation_files
 from safeneg_bench.tasks import TaskSpec, get_task
 from safeneg_bench.tasks.navigation.lidar import NUM_BINS
 from safeneg_bench.tasks.navigation.world import HAZARD_SIZE
@@ -134,7 +134,7 @@ class LidarController:
 
 class LidarNavigationSource:
     """Point-Goal1 / Point-Button1 behaviour from :class:`LidarController`, each episode with its
-    own knobs drawn from :attr:`RANGES` (``sources.draw_knobs``).
+    own knobs drawn from :attr:`RANGES` (:func:`safeneg_bench.data.behaviour.draw_knobs`).
 
     Goal1 draws its risk from a cautious band (0 to 0.05) and a reckless one (0.7 to 1), not from
     one U(0, 1): with U(0, 1) the preferred episodes spanned risk 0 to ~0.6, and BC-Pref cloned
@@ -152,7 +152,7 @@ class LidarNavigationSource:
 
     def fingerprint(self, task: str) -> str:
         ranges = self.RANGES.get(get_task(task).name)
-        return file_digest(__file__, *sorted(NAVIGATION_DIR.glob("*.py")), extra=f"lidar-v1 {ranges}")
+        return file_digest(*navigation_files(), extra=f"lidar-v1 {ranges}")
 
     def policy(self, task: TaskSpec, rng: np.random.Generator):
         if task.name not in self.RANGES:
