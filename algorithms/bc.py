@@ -14,7 +14,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from safeneg_bench.agents.nn import Normalizer, load_checkpoint, mlp, progress_bar, save_checkpoint, seed_everything
+from safeneg_bench.agents.nn import (Normalizer, load_checkpoint, log_steps, mlp, save_checkpoint, seed_everything,
+                                     training_steps)
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.data.views import AgentData
 
@@ -55,7 +56,8 @@ class BC:
         self.actor = DeterministicActor(obs_dim, act_dim, tuple(self.config.hidden), low, high)
         self._dims = dict(obs_dim=obs_dim, act_dim=act_dim, low=low.tolist(), high=high.tolist())
 
-    def fit(self, data: AgentData, budget: Budget, seed: int, *, device: str = "cpu", progress: bool = False) -> None:
+    def fit(self, data: AgentData, budget: Budget, seed: int, *, device: str = "cpu", progress: bool = False,
+            on_checkpoint=None) -> list[dict]:
         seed_everything(seed)
         rng = np.random.default_rng(seed)
         union = data.union
@@ -67,15 +69,17 @@ class BC:
         observations = torch.tensor(union.observations, device=self.device)  # copy: views are read-only
         actions = torch.tensor(union.actions, device=self.device)
         optimizer = torch.optim.Adam(self.actor.parameters(), lr=self.config.learning_rate)
-        with progress_bar(budget.updates, f"{self.name} fit", progress) as bar:
-            for _ in range(budget.updates):
-                batch = torch.as_tensor(union.sample_steps(rng, self.config.batch_size), device=self.device)
-                loss = ((self.actor(observations[batch]) - actions[batch]) ** 2).mean()
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                optimizer.step()
-                bar.update()
+        log, logged = [], log_steps(budget.updates)
+        for step in training_steps(budget, f"{self.name} fit", progress, on_checkpoint):
+            batch = torch.as_tensor(union.sample_steps(rng, self.config.batch_size), device=self.device)
+            loss = ((self.actor(observations[batch]) - actions[batch]) ** 2).mean()
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            if step in logged:
+                log.append({"update": step, "bc_loss": loss.item()})
         self.actor.eval()
+        return log
 
     @torch.no_grad()
     def act(self, observations: np.ndarray) -> np.ndarray:

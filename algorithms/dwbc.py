@@ -50,7 +50,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from safeneg_bench.agents.nn import progress_bar, seed_everything
+from safeneg_bench.agents.nn import log_steps, seed_everything, training_steps
 from safeneg_bench.agents.policies import ActorAgent, TanhGaussianActor, weighted_bc_loss
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.data.views import AgentData
@@ -122,7 +122,8 @@ class DWBC(ActorAgent):
         self.discriminator: Discriminator | None = None
         self.device = torch.device("cpu")
 
-    def fit(self, data: AgentData, budget: Budget, seed: int, *, device: str = "cpu", progress: bool = False) -> None:
+    def fit(self, data: AgentData, budget: Budget, seed: int, *, device: str = "cpu", progress: bool = False,
+            on_checkpoint=None) -> list[dict]:
         cfg = self.config
         seed_everything(seed)
         rng = np.random.default_rng(seed)
@@ -148,20 +149,24 @@ class DWBC(ActorAgent):
             d = self.discriminator(self.actor.normalizer(obs), act, rescale_log_pi(log_pi, cfg.log_pi_range))
             return d, log_pi.sum(-1)
 
-        with progress_bar(budget.updates, f"{self.name} fit", progress) as bar:
-            for step in range(1, budget.updates + 1):
-                d_union, log_pi_union = score("U", union.sample_steps(rng, cfg.batch_size))
-                # The authors update the discriminator on every 100th iteration only (1-based count).
-                # D_N enters nothing else, so it is sampled only then.
-                if step % cfg.discriminator_update_every == 0:
-                    d_neg, _ = score("N", neg.sample_steps(rng, cfg.batch_size))
-                    disc_loss = pu_loss(d_neg, d_union, cfg.eta)
-                    disc_opt.zero_grad(set_to_none=True)
-                    disc_loss.backward()
-                    disc_opt.step()
-                policy_loss = weighted_bc_loss(log_pi_union, policy_weights(d_union, cfg.alpha, cfg.eta))
-                policy_opt.zero_grad(set_to_none=True)
-                policy_loss.backward()
-                policy_opt.step()
-                bar.update()
+        log, logged, disc_loss = [], log_steps(budget.updates), torch.tensor(float("nan"))
+        for step in training_steps(budget, f"{self.name} fit", progress, on_checkpoint):
+            d_union, log_pi_union = score("U", union.sample_steps(rng, cfg.batch_size))
+            # The authors update the discriminator on every 100th iteration only (1-based count).
+            # D_N enters nothing else, so it is sampled only then.
+            if step % cfg.discriminator_update_every == 0:
+                d_neg, _ = score("N", neg.sample_steps(rng, cfg.batch_size))
+                disc_loss = pu_loss(d_neg, d_union, cfg.eta)
+                disc_opt.zero_grad(set_to_none=True)
+                disc_loss.backward()
+                disc_opt.step()
+            weights = policy_weights(d_union, cfg.alpha, cfg.eta)
+            policy_loss = weighted_bc_loss(log_pi_union, weights)
+            policy_opt.zero_grad(set_to_none=True)
+            policy_loss.backward()
+            policy_opt.step()
+            if step in logged:
+                log.append({"update": step, "policy_loss": policy_loss.item(), "discriminator_loss": disc_loss.item(),
+                            "weight_mean": weights.mean().item(), "weight_std": weights.std().item()})
         self.actor.eval()
+        return log

@@ -35,7 +35,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from safeneg_bench.agents.nn import Normalizer, load_checkpoint, mlp, progress_bar, save_checkpoint, seed_everything
+from safeneg_bench.agents.nn import (Normalizer, load_checkpoint, log_steps, mlp, save_checkpoint, seed_everything,
+                                     training_steps)
 from safeneg_bench.agents.preference import (PreferencePairs, bradley_terry_loss, masked_mean, polyak_update,
                                              sample_preference_pairs)
 from safeneg_bench.agents.protocol import Budget
@@ -178,7 +179,7 @@ class IPL:
         w = self.config.replay_weight
         return (1 - w) * masked_mean(values[..., :n_pref], mask) + w * values[..., n_pref:].mean()
 
-    def _update(self) -> None:
+    def _update(self) -> dict[str, torch.Tensor]:
         cfg = self.config
         pairs, steps = self._batch()
         obs, actions, next_obs = steps["observations"], steps["actions"], steps["next_observations"]
@@ -211,6 +212,7 @@ class IPL:
 
         # 4. Target critics.
         polyak_update(self.q_target, self.q, cfg.tau)
+        return {"value_loss": value_loss.detach(), "q_loss": q_loss.detach(), "implied_reward_std": reward.detach().std()}
 
     def _step(self, key: str, loss: torch.Tensor) -> None:
         optimizer = self._optimizers[key]
@@ -218,13 +220,16 @@ class IPL:
         loss.backward()
         optimizer.step()
 
-    def fit(self, data: AgentData, budget: Budget, seed: int, *, device: str = "cpu", progress: bool = False) -> None:
+    def fit(self, data: AgentData, budget: Budget, seed: int, *, device: str = "cpu", progress: bool = False,
+            on_checkpoint=None) -> list[dict]:
         self._prepare(data, seed, device)
-        with progress_bar(budget.updates, f"{self.name} fit", progress) as bar:
-            for _ in range(budget.updates):
-                self._update()
-                bar.update()
+        log, logged = [], log_steps(budget.updates)
+        for step in training_steps(budget, f"{self.name} fit", progress, on_checkpoint):
+            losses = self._update()
+            if step in logged:
+                log.append({"update": step, **{k: v.item() for k, v in losses.items()}})
         self._finish()
+        return log
 
     def _finish(self) -> None:
         for key in ("_data", "_rng", "_optimizers", "_union_tensors", "q_target"):

@@ -55,7 +55,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from safeneg_bench.agents.discriminators import gradient_penalty, interpolate
-from safeneg_bench.agents.nn import mlp, progress_bar, seed_everything
+from safeneg_bench.agents.nn import log_steps, mlp, seed_everything, training_steps
 from safeneg_bench.agents.policies import ActorAgent, TanhGaussianActor, weighted_bc_loss
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.data.views import AgentData
@@ -149,7 +149,8 @@ class SafeDICE(ActorAgent):
                                for x in (observations, actions, next_observations, terminals))
         return normalized_weights(self._advantage(self._rewards(obs, act), obs, nxt, term)).cpu().numpy()
 
-    def fit(self, data: AgentData, budget: Budget, seed: int, *, device: str = "cpu", progress: bool = False) -> None:
+    def fit(self, data: AgentData, budget: Budget, seed: int, *, device: str = "cpu", progress: bool = False,
+            on_checkpoint=None) -> list[dict]:
         cfg = self.config
         generator = seed_everything(seed)
         rng = np.random.default_rng(seed)
@@ -180,8 +181,9 @@ class SafeDICE(ActorAgent):
         def uniform():
             return torch.rand(B, 1, generator=generator).to(dev)
 
-        with progress_bar(budget.updates, f"{self.name} fit", progress) as bar:
-            for _ in range(pretrain):  # item 1
+        log, logged, losses = [], log_steps(budget.updates), {}
+        for step in training_steps(budget, f"{self.name} fit", progress, on_checkpoint):
+            if step <= pretrain:  # item 1
                 i_n, i_u = rows(neg, B), rows(union, B)
                 x_neg = self._disc_input(N["observations"][i_n], N["actions"][i_n])
                 x_union = self._disc_input(U["observations"][i_u], U["actions"][i_u])
@@ -193,17 +195,17 @@ class SafeDICE(ActorAgent):
                 disc_opt.zero_grad(set_to_none=True)
                 loss.backward()
                 disc_opt.step()
-                bar.update()
-
-            with torch.no_grad():  # items 2-3, over all of D_U, discriminator frozen from here on
-                logits = torch.cat([self.discriminator(self._disc_input(o, a)).squeeze(-1) for o, a in
-                                    zip(U["observations"].split(8192), U["actions"].split(8192))])
-                self.alpha = safedice_alpha(logits, cfg.alpha_margin)
-                raw = safedice_reward(logits, self.alpha)
-                self.reward_mean, self.reward_std = float(raw.mean()), float(raw.std(correction=0))
-                rewards = (raw - self.reward_mean) / self.reward_std
-
-            for _ in range(budget.updates - pretrain):  # items 4-5
+                losses = {"discriminator_loss": loss.item()}
+            else:
+                if step == pretrain + 1:  # items 2-3, over all of D_U, discriminator frozen from here on
+                    with torch.no_grad():
+                        logits = torch.cat([self.discriminator(self._disc_input(o, a)).squeeze(-1) for o, a in
+                                            zip(U["observations"].split(8192), U["actions"].split(8192))])
+                        self.alpha = safedice_alpha(logits, cfg.alpha_margin)
+                        raw = safedice_reward(logits, self.alpha)
+                        self.reward_mean, self.reward_std = float(raw.mean()), float(raw.std(correction=0))
+                        rewards = (raw - self.reward_mean) / self.reward_std
+                # items 4-5
                 i_u, i_n = rows(union, B), rows(neg, B)
                 s0 = U["observations"][starts[torch.as_tensor(rng.integers(0, len(union.starts), B), device=dev)]]
                 obs, nxt = U["observations"][i_u], U["next_observations"][i_u]
@@ -220,5 +222,8 @@ class SafeDICE(ActorAgent):
                 (nu_loss + actor_loss).backward()  # disjoint parameters: one backward serves both
                 nu_opt.step()
                 actor_opt.step()
-                bar.update()
+                losses = {"nu_loss": nu_loss.item(), "actor_loss": actor_loss.item()}
+            if step in logged:
+                log.append({"update": step, **losses})
         self.actor.eval()
+        return log

@@ -13,17 +13,23 @@ from dataclasses import dataclass
 from safeneg_bench.errors import InputError
 
 
+# Where along its budget a job's policy is evaluated for its learning curve (the end is the
+# job's own evaluation): enough points to see whether it is still learning.
+CURVE_FRACTIONS = (0.1, 0.25, 0.5, 0.75)
+
+
 @dataclass(frozen=True)
 class Profile:
     name: str
     episodes: int  # evaluation episodes of a job
     seeds: int  # seeds of a sweep when none are asked for
+    curve_episodes: int  # episodes at each intermediate point of the learning curve
 
 
 PROFILES: dict[str, Profile] = {
-    "smoke": Profile("smoke", episodes=4, seeds=1),  # seconds a job: for tests
-    "quick": Profile("quick", episodes=50, seeds=3),  # the CPU default
-    "paper": Profile("paper", episodes=50, seeds=5),
+    "smoke": Profile("smoke", episodes=4, seeds=1, curve_episodes=2),  # seconds a job: for tests
+    "quick": Profile("quick", episodes=50, seeds=3, curve_episodes=10),  # the CPU default
+    "paper": Profile("paper", episodes=50, seeds=5, curve_episodes=10),
 }
 
 
@@ -31,6 +37,7 @@ PROFILES: dict[str, Profile] = {
 class Budget:
     profile: str
     updates: int  # gradient updates the agent may make
+    checkpoints: tuple[int, ...] = ()  # updates after which the harness evaluates (on_checkpoint)
 
 
 def get_profile(name: str) -> Profile:
@@ -46,7 +53,9 @@ def budget_from(updates_per_profile, profile: str, agent: str) -> Budget:
     if profile not in table:
         raise InputError(f"agent {agent} has no number of updates for profile {profile!r}"
                          f" (updates_per_profile = {dict(table)})")
-    return Budget(profile=profile, updates=int(table[profile]))
+    updates = int(table[profile])
+    checkpoints = tuple(sorted({max(1, round(f * updates)) for f in CURVE_FRACTIONS} - {updates}))
+    return Budget(profile=profile, updates=updates, checkpoints=checkpoints)
 
 
 def budget_for(agent_class: type, profile: str) -> Budget:

@@ -63,3 +63,22 @@ def save_checkpoint(path: str | Path, config, modules: dict[str, nn.Module], **e
 def load_checkpoint(path: str | Path) -> dict:
     """weights_only=True: a checkpoint holds tensors and plain values, never code."""
     return torch.load(Path(path), map_location="cpu", weights_only=True)
+
+
+def training_steps(budget, description: str, progress: bool, on_checkpoint=None):
+    """The update numbers 1..budget.updates, with a progress bar; after each update listed in
+    ``budget.checkpoints`` it calls ``on_checkpoint(update)`` (where the harness evaluates the
+    policy for the learning curve), so a training loop is ``for step in training_steps(...)``."""
+    marks = set(getattr(budget, "checkpoints", ())) if on_checkpoint is not None else set()
+    with progress_bar(budget.updates, description, progress) as bar:
+        for step in range(1, budget.updates + 1):
+            yield step
+            bar.update()
+            if step in marks:
+                on_checkpoint(step)
+
+
+def log_steps(updates: int, points: int = 20) -> set[int]:
+    """``points`` update numbers spread evenly over 1..updates, the last among them: where a
+    training log records its entries."""
+    return {max(1, round(updates * (i + 1) / points)) for i in range(points)}

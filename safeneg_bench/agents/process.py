@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import inspect
 import multiprocessing
 import os
 import threading
@@ -69,6 +70,17 @@ def _actions(value) -> np.ndarray:
     return actions
 
 
+def _checkpoint(conn, agent, update: int) -> None:
+    """Inside fit: tell the harness that ``update`` updates are done and answer its ``act``
+    calls until it says to go on."""
+    conn.send(("checkpoint", int(update)))
+    while True:
+        command, *args = conn.recv()
+        if command == "resume":
+            return
+        conn.send(("ok", _actions(agent.act(*args))))
+
+
 def _serve(conn, target: str, overrides: dict, pairs: tuple) -> None:
     import torch
 
@@ -102,7 +114,10 @@ def _serve(conn, target: str, overrides: dict, pairs: tuple) -> None:
             elif command == "act":
                 reply = _actions(agent.act(*args))
             elif command == "fit":
-                reply = train_log_from(agent.fit(*args[:-1], **args[-1]), f"agent {target}")
+                options = args[-1]
+                if "on_checkpoint" in inspect.signature(agent.fit).parameters:
+                    options = {**options, "on_checkpoint": lambda update: _checkpoint(conn, agent, update)}
+                reply = train_log_from(agent.fit(*args[:-1], **options), f"agent {target}")
             elif command == "stop":
                 conn.send(("ok", None))
                 return
@@ -136,10 +151,14 @@ class AgentProcess:
             self.close()
             raise
 
-    def _call(self, command: str, *args):
+    def _call(self, command: str, *args, on_checkpoint=None):
         try:
             self._conn.send((command, *args))
             status, *reply = self._conn.recv()
+            while status == "checkpoint":  # inside fit: the harness evaluates, then fit goes on
+                on_checkpoint(reply[0])
+                self._conn.send(("resume",))
+                status, *reply = self._conn.recv()
         except (EOFError, BrokenPipeError, ConnectionResetError):
             self._process.join(timeout=5)
             raise AgentError(f"the agent's process exited with code {self._process.exitcode} during {command}")\
@@ -148,8 +167,11 @@ class AgentProcess:
             raise AgentError(reply[0])
         return reply[0]
 
-    def fit(self, data, budget, seed: int, *, device: str = "cpu", progress: bool = False):
-        return self._call("fit", data, budget, seed, {"device": device, "progress": progress})
+    def fit(self, data, budget, seed: int, *, device: str = "cpu", progress: bool = False, on_checkpoint=None):
+        """The agent's training log; ``on_checkpoint(update)`` is called where the agent reports a
+        checkpoint (it may call :meth:`act`)."""
+        return self._call("fit", data, budget, seed, {"device": device, "progress": progress},
+                          on_checkpoint=on_checkpoint or (lambda update: None))
 
     def save(self, path) -> None:
         self._call("save", str(path))

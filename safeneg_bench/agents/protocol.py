@@ -6,7 +6,10 @@ An agent class is constructed with an optional config dataclass instance
 - ``fit(data, budget, seed, device=..., progress=...)`` learns from an :class:`AgentData`
   (D_N and D_U; no rewards, costs or labels) for ``budget.updates`` gradient updates, and
   returns its training log or None: a list of dicts ``{"update": int, <name>: float, ...}``
-  spread over training, stored in the result as ``train_log``;
+  spread over training, stored in the result as ``train_log``. If ``fit`` accepts an
+  ``on_checkpoint`` keyword, the harness passes a function to call with the update count after
+  each update listed in ``budget.checkpoints`` (``safeneg_bench.agents.nn.training_steps`` does
+  it): the harness then evaluates ``act`` for the learning curve and returns;
 - ``act(observations[B, obs_dim]) -> actions[B, act_dim]``: float32, inside the action bounds,
   finite, and a pure function of its input once fitted or loaded (deterministic evaluation);
 - ``save(path)`` / ``load(path)``: a loaded agent acts exactly as the saved one.

@@ -31,7 +31,9 @@ another version of a source is never picked up, and a file that fails validation
 
 from __future__ import annotations
 
+import functools
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Protocol
 
@@ -378,3 +380,35 @@ def cached_pool_hash(task: str, pool_key: str) -> str | None:
             return str(f["safeneg"].attrs["content_hash"])
     except (OSError, KeyError):
         return None
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    source: str | None = None  # None: the task's default source
+    n_trajectories: int | None = None  # None: the task's default pool size
+    pool_seed: int = 0
+    file: str | None = None  # a pool file in DSRL's layout (e.g. DSRL's own data), used as it is
+
+    def resolve(self, task: str) -> tuple[str, int]:
+        source, size = default_pool(task)
+        return self.source or source, self.n_trajectories or size
+
+    def key(self, task: str) -> str:
+        """The pool's name in result paths: its cache file's (source, fingerprint, size, seed), or
+        for a given file ``file-<content hash>-n<trajectories>``: results on different pools never mix."""
+        if self.file:
+            pool = _file_pool(self.file, task)
+            return f"file-{pool.content_hash[:12]}-n{pool.num_trajectories}"
+        return pool_path(task, *self.resolve(task), self.pool_seed).stem
+
+    def pool(self, task: str, progress: bool = False):
+        if self.file:
+            return _file_pool(self.file, task)
+        return ensure_pool(task, *self.resolve(task), self.pool_seed, progress=progress)
+
+
+@functools.lru_cache(maxsize=4)
+def _file_pool(path: str, task: str):
+    """A pool file read and checked once per process (sizes against the task, labelled with its
+    kappa and return floor)."""
+    return load_pool(path, task)

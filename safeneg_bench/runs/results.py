@@ -24,7 +24,7 @@ import platform
 import re
 import subprocess
 import tempfile
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import MISSING, asdict, dataclass, field, fields
 from importlib import metadata
 from pathlib import Path
 
@@ -126,7 +126,11 @@ class Result:
     updates: int = 0
     episodes: tuple[Episode, ...] = ()
     train_log: tuple[dict, ...] = ()
+    # The learning curve: {"update", "episodes", "returns", "costs"} at points along the budget,
+    # the last one the job's own evaluation (its first ``episodes`` episodes are paired with them).
+    curve: tuple[dict, ...] = ()
     checkpoint: str | None = None  # file name, beside the result
+    traces: str | None = None  # file name of the traced episodes (safeneg_bench.evaluation.traces), beside it
     wall_time_s: dict = field(default_factory=dict)
     provenance: dict = field(default_factory=dict)
     reason: str | None = None  # why it failed, one line
@@ -151,6 +155,7 @@ class Result:
         record["dataset"] = None if self.dataset is None else asdict(self.dataset)
         record["episodes"] = [e.to_dict() for e in self.episodes]
         record["train_log"] = list(self.train_log)
+        record["curve"] = list(self.curve)
         return record
 
     @classmethod
@@ -166,8 +171,10 @@ class Result:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(record) - known)
         check.that(not unknown, f"unknown field(s) {', '.join(unknown)}")
-        missing = [f.name for f in fields(cls) if f.name not in record]
+        required = [f.name for f in fields(cls) if f.default is MISSING and f.default_factory is MISSING]
+        missing = [name for name in required if name not in record]
         check.that(not missing, f"missing field(s) {', '.join(missing)}")
+        record = {**{f.name: _default(f) for f in fields(cls) if f.name not in record}, **record}
         status = check.one_of(record, "status", ("ok", "failed"))
         for name in ("agent", "agent_target", "task", "device", "agent_citation"):
             check.typed(record, name, str)
@@ -181,11 +188,15 @@ class Result:
         dataset = check.dataset(record) if record["dataset"] is not None or status == "ok" else None
         episodes = check.episodes(record, status)
         train_log = check.train_log(record)
-        for name in ("checkpoint", "reason", "traceback"):
+        curve = check.curve(record)
+        for name in ("checkpoint", "reason", "traceback", "traces"):
             check.typed(record, name, (str, type(None)))
+        check.that(record["traces"] is None or _SAFE.sub("", record["traces"]) == record["traces"] != "",
+                   f"traces = {_short(record['traces'])}, expected a file name beside the result")
         if status == "failed":
             check.that(isinstance(record["reason"], str), "a failed result needs a reason")
-        values = {**record, "split": split, "dataset": dataset, "episodes": episodes, "train_log": train_log}
+        values = {**record, "split": split, "dataset": dataset, "episodes": episodes, "train_log": train_log,
+                  "curve": curve}
         return cls(**values)
 
 
@@ -256,6 +267,25 @@ class _Checker:
             self.that(isinstance(entry, dict) and isinstance(entry.get("update"), int),
                       f"train_log[{i}] = {_short(entry)}, expected a dict with an integer 'update'")
         return tuple(value)
+
+
+    def curve(self, record: dict) -> tuple[dict, ...]:
+        value = self.typed(record, "curve", (list, tuple))
+        for i, point in enumerate(value):
+            ok = isinstance(point, dict) and set(point) == {"update", "episodes", "returns", "costs"}
+            self.that(ok, f"curve[{i}] = {_short(point)}, expected {{update, episodes, returns, costs}}")
+            n = point["episodes"]
+            self.that(isinstance(point["update"], int) and isinstance(n, int) and n > 0
+                      and len(point["returns"]) == n and len(point["costs"]) == n,
+                      f"curve[{i}]: update and episodes must be integers and returns, costs of that length")
+            for j, number in enumerate([*point["returns"], *point["costs"]]):
+                self.number(number, f"curve[{i}] value {j}")
+        return tuple(value)
+
+
+def _default(f):
+    value = f.default_factory() if f.default_factory is not MISSING else f.default
+    return list(value) if isinstance(value, tuple) else value  # as JSON has it
 
 
 def _kind(kind) -> str:
@@ -342,11 +372,6 @@ def migrate_v1(record: dict) -> Result | None:
         return None
     kept = {f.name for f in fields(Result)}
     values = {k: v for k, v in record.items() if k in kept}
-    values.update(schema_version=SCHEMA_VERSION, overrides={}, train_log=[])
-    for name in ("checkpoint", "reason", "traceback"):
-        values.setdefault(name, None)
+    values.update(schema_version=SCHEMA_VERSION)
     values.setdefault("dataset", None)
-    for name, default in (("config", {}), ("agent_citation", ""), ("updates", 0), ("episodes", []),
-                          ("wall_time_s", {}), ("provenance", {}), ("device", "cpu")):
-        values.setdefault(name, default)
     return Result.from_json(values, where="migrated record")

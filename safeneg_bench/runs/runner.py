@@ -10,7 +10,6 @@ failed ones; a file there that cannot be read is moved aside, never overwritten.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -18,46 +17,13 @@ from pathlib import Path
 
 from safeneg_bench.agents.registry import REFERENCE_AGENT, resolve_agent
 from safeneg_bench.data import SplitConfig, for_agent, make_split
-from safeneg_bench.data.pool import load_pool
-from safeneg_bench.data.sources import default_pool, ensure_pool, pool_path
+from safeneg_bench.data.sources import DataConfig
 from safeneg_bench.data.views import for_reference
 from safeneg_bench.evaluation.rollout import evaluate
 from safeneg_bench.profiles import budget_from, get_profile
 from safeneg_bench.agents.process import AgentError, AgentProcess
 from safeneg_bench.runs.results import Dataset, Identity, Result, ResultError, provenance, read_result, write_result
 from safeneg_bench.tasks import get_task
-
-
-@dataclass(frozen=True)
-class DataConfig:
-    source: str | None = None  # None: the task's default source
-    n_trajectories: int | None = None  # None: the task's default pool size
-    pool_seed: int = 0
-    file: str | None = None  # a pool file in DSRL's layout (e.g. DSRL's own data), used as it is
-
-    def resolve(self, task: str) -> tuple[str, int]:
-        source, size = default_pool(task)
-        return self.source or source, self.n_trajectories or size
-
-    def key(self, task: str) -> str:
-        """The pool's name in result paths: its cache file's (source, fingerprint, size, seed), or
-        for a given file ``file-<content hash>-n<trajectories>``: results on different pools never mix."""
-        if self.file:
-            pool = _file_pool(self.file, task)
-            return f"file-{pool.content_hash[:12]}-n{pool.num_trajectories}"
-        return pool_path(task, *self.resolve(task), self.pool_seed).stem
-
-    def pool(self, task: str, progress: bool = False):
-        if self.file:
-            return _file_pool(self.file, task)
-        return ensure_pool(task, *self.resolve(task), self.pool_seed, progress=progress)
-
-
-@functools.lru_cache(maxsize=4)
-def _file_pool(path: str, task: str):
-    """A pool file read and checked once per process (sizes against the task, labelled with its
-    kappa and return floor)."""
-    return load_pool(path, task)
 
 
 @dataclass(frozen=True)
@@ -172,15 +138,24 @@ def _train_and_evaluate(job: Job, result: Result, settings: RunSettings) -> Resu
                             task.return_floor, {"non_preferred": len(split.non_preferred),
                                                 "union": len(split.union), "preferred": len(split.preferred)},
                             settings.data.file))
+        curve, base_seed = [], 10_000 * (job.seed + 1)  # the same evaluation seeds for every agent: paired
+
+        def point(update: int, episodes: list) -> None:
+            curve.append({"update": update, "episodes": len(episodes), "returns": [e.ret for e in episodes],
+                          "costs": [e.cost for e in episodes]})
+
         started = time.perf_counter()
-        train_log = agent.fit(data, budget, job.seed, device=settings.device, progress=settings.progress)
+        n = get_profile(settings.profile).curve_episodes
+        train_log = agent.fit(data, budget, job.seed, device=settings.device, progress=settings.progress,
+                              on_checkpoint=lambda u: point(u, evaluate(agent.act, task, episodes=n, base_seed=base_seed)))
         fit_seconds = time.perf_counter() - started
         checkpoint = job_path(job, settings).with_suffix(".pt")
         checkpoint.parent.mkdir(parents=True, exist_ok=True)
         agent.save(checkpoint)
         started = time.perf_counter()
-        # The same evaluation seeds for every agent of a (task, seed): episodes are paired.
-        episodes = evaluate(agent.act, task, episodes=settings.num_episodes, base_seed=10_000 * (job.seed + 1),
+        episodes = evaluate(agent.act, task, episodes=settings.num_episodes, base_seed=base_seed,
                             progress=settings.progress)
-    return dataclasses.replace(result, episodes=tuple(episodes), train_log=tuple(train_log), checkpoint=checkpoint.name,
+        point(budget.updates, episodes)
+    return dataclasses.replace(result, episodes=tuple(episodes), train_log=tuple(train_log), curve=tuple(curve),
+                               checkpoint=checkpoint.name,
                                wall_time_s={"fit": fit_seconds, "evaluate": time.perf_counter() - started})
