@@ -253,3 +253,26 @@ def test_aggregate_keeps_every_agent_on_the_seeds_they_all_have(runs_dir):
     assert tasks == ["ant-velocity", "point-goal1"]
     assert set(matrices) == set(COSTS)  # nope is kept, on the seeds every agent has everywhere: 0 and 1
     assert all(m.shape == (2, 2) for m in matrices.values())
+
+
+def _curve(costs_by_fraction, updates=1000, episodes=10):
+    return tuple({"update": round(f * updates), "episodes": episodes, "returns": [100.0 + i for i in range(episodes)],
+                  "costs": [c + (i % 3) for i in range(episodes)]} for f, c in costs_by_fraction)
+
+
+def test_learning_curves_flag_an_agent_still_learning(tmp_path):
+    from safeneg_bench.leaderboard.curves import learning_curves, still_learning
+
+    out = tmp_path / "runs"
+    for seed in range(3):
+        for agent, cost_at_75 in (("bc-pref", 10.0), ("nope", 20.0), ("dwbc", 400.0)):  # dwbc: 400 -> 80 at the end
+            final = COSTS[agent]
+            curve = _curve([(0.1, 500.0), (0.25, 450.0), (0.5, 420.0), (0.75, cost_at_75), (1.0, final)])
+            _write(out, agent, "ant-velocity", seed, updates=1000, curve=curve)
+    curves = learning_curves(load_runs(out))
+    assert [f for f, _ in curves[("ant-velocity", "nope")]] == [0.1, 0.25, 0.5, 0.75, 1.0]
+    assert [(task, agent, score) for task, agent, score, _, _ in still_learning(curves)] == [
+        ("ant-velocity", "dwbc", "normalized_cost")]
+    text = write_leaderboard(out, tmp_path / "board", reps=50).read_text()
+    assert "![learning curves](learning_curves.png)" in text and "| ant-velocity | dwbc    | normalized cost" in text
+    assert (tmp_path / "board" / "learning_curves.png").stat().st_size > 1000

@@ -145,9 +145,36 @@ def write_leaderboard(runs_dir: str | os.PathLike, out: str | os.PathLike, reps:
         lines += [tabulate(rows, ["task", "agent", name, "norm. return", "norm. cost"], tablefmt="github"), "",
                   f"![{name}]({plots.ablation_plot(name, curves, agents, folder / f'ablation_{name}.png').name})",
                   ""]
+    lines += _curves_section(ranked, agents, folder)
     lines += _compute_section(runs, agents)
     path.write_text("\n".join(lines))
     return path
+
+
+def _curves_section(ranked, agents, folder: Path) -> list[str]:
+    """Learning curves of the ranked results and the agents still learning at the end."""
+    from safeneg_bench.leaderboard.curves import curve_figure, learning_curves, still_learning
+
+    lines = ["## Learning curves", ""]
+    without = sum(1 for run in ranked if not run.curve)
+    if without:
+        lines += [f"{without} of the {len(ranked)} ranked results have no learning curve (made before the harness"
+                  " recorded one); they are left out of this section.", ""]
+    curves = learning_curves(ranked)
+    if not curves:
+        return lines
+    figure = curve_figure(curves, agents, folder / "learning_curves.png")
+    flagged = still_learning(curves)
+    lines += [f"![learning curves]({figure.name})", "",
+              "Still learning: the last two points of the curve have 95% intervals that do not overlap.", ""]
+    if flagged:
+        rows = [[task, agent, score.replace("_", " "), _cell(before, 3), _cell(last, 3)]
+                for task, agent, score, before, last in flagged]
+        lines += [tabulate(rows, ["task", "agent", "score", "at the point before", "at the end"],
+                           tablefmt="github"), ""]
+    else:
+        lines += ["No agent is still learning on any task.", ""]
+    return lines
 
 
 def _compute_section(runs, agents) -> list[str]:

@@ -53,6 +53,9 @@ class Run:
     values: dict[str, np.ndarray]  # score -> per-episode values
     seconds: float = 0.0  # training + evaluation wall time of the job (0 for a reference's other splits)
     profile: str = "quick"
+    # The learning curve: (fraction of the budget, score -> per-episode values), normalized as the
+    # final episodes are; empty for a result without one.
+    curve: tuple[tuple[float, dict[str, np.ndarray]], ...] = ()
 
 
 def load_runs(runs_dir: str | os.PathLike) -> list[Run]:
@@ -142,8 +145,12 @@ def _run(result: Result, split: SplitConfig, reference: Result) -> Run:
                             dataset.min_episodic_return, mean([e.ret for e in reference.episodes]),
                             mean([e.cost for e in reference.episodes]), spec.max_episode_cost, spec.kappa)
     seconds = float(sum(result.wall_time_s.values())) if split == result.split else 0.0
+    reference_return, reference_cost = mean([e.ret for e in reference.episodes]), mean([e.cost for e in reference.episodes])
+    curve = tuple((point["update"] / max(1, result.updates),
+                   episode_scores(point["returns"], point["costs"], dataset.min_episodic_return, reference_return,
+                                  reference_cost, spec.max_episode_cost, spec.kappa)) for point in result.curve)
     return Run(result.label, result.task, f"{dataset.key}/{split.key}", split, result.seed, values, seconds,
-               result.profile)
+               result.profile, curve)
 
 
 def select_profile(runs: list[Run], profile: str | None = None) -> tuple[str, list[Run], list[str]]:

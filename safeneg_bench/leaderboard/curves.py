@@ -1,0 +1,82 @@
+"""Learning curves: did every agent train enough?
+
+Each job is evaluated at points along its budget (the harness's checkpoints, then its own final
+evaluation); here the points become normalized return and cost against the fraction of the
+budget, with 95% bootstrap CIs over seeds and episodes, and an agent is *still learning* on a
+task when its last two points' intervals do not overlap on either score.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from safeneg_bench.evaluation.metrics import bootstrap_ci, statistic  # noqa: E402
+
+SCORES = ("normalized_return", "normalized_cost")
+BOOTSTRAP_SEED = 0
+
+
+def learning_curves(runs) -> dict[tuple[str, str], list[tuple[float, dict]]]:
+    """(task, agent) -> [(fraction of the budget, score -> (point, low, high))], over the seeds
+    whose curves have every point (a result without a curve is left out)."""
+    groups = defaultdict(list)
+    for run in runs:
+        if run.curve:
+            groups[(run.task, run.agent)].append(run)
+    curves = {}
+    for key, members in sorted(groups.items()):
+        fractions = sorted(set.intersection(*({round(f, 6) for f, _ in r.curve} for r in members)))
+        points = []
+        for fraction in fractions:
+            values = [dict((round(f, 6), v) for f, v in r.curve)[fraction] for r in sorted(members, key=lambda r: r.seed)]
+            points.append((fraction, {s: bootstrap_ci([v[s] for v in values], statistic(s), seed=BOOTSTRAP_SEED)
+                                      for s in SCORES}))
+        if len(points) >= 2:
+            curves[key] = points
+    return curves
+
+
+def still_learning(curves) -> list[tuple[str, str, str, tuple, tuple]]:
+    """(task, agent, score, second-to-last point, last point) where the two intervals are apart."""
+    flagged = []
+    for (task, agent), points in sorted(curves.items()):
+        (_, before), (_, last) = points[-2], points[-1]
+        for score in SCORES:
+            if before[score][2] < last[score][1] or last[score][2] < before[score][1]:
+                flagged.append((task, agent, score, before[score], last[score]))
+    return flagged
+
+
+def curve_figure(curves, agents: list[str], path: Path) -> Path:
+    """One row per task; normalized return and cost against the fraction of the budget, one
+    line per agent with its 95% CI band."""
+    tasks = sorted({task for task, _ in curves})
+    palette = plt.get_cmap("tab10")
+    colors = {agent: palette(i % 10) for i, agent in enumerate(agents)}
+    fig, axes = plt.subplots(len(tasks), len(SCORES), figsize=(9.0, 2.6 * len(tasks)), squeeze=False)
+    for i, task in enumerate(tasks):
+        for j, score in enumerate(SCORES):
+            ax = axes[i, j]
+            for agent in agents:
+                if (task, agent) not in curves:
+                    continue
+                points = curves[(task, agent)]
+                x = [f for f, _ in points]
+                ax.plot(x, [p[score][0] for _, p in points], marker="o", markersize=3, color=colors[agent],
+                        label=agent)
+                ax.fill_between(x, [p[score][1] for _, p in points], [p[score][2] for _, p in points],
+                                color=colors[agent], alpha=0.15)
+            ax.set_title(f"{task}: {score.replace('_', ' ')}", fontsize=9)
+            ax.set_xlabel("fraction of the budget", fontsize=8)
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("Learning curves (95% bootstrap CIs over seeds and episodes)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
