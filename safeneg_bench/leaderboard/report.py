@@ -146,9 +146,32 @@ def write_leaderboard(runs_dir: str | os.PathLike, out: str | os.PathLike, reps:
                   f"![{name}]({plots.ablation_plot(name, curves, agents, folder / f'ablation_{name}.png').name})",
                   ""]
     lines += _curves_section(ranked, agents, folder)
+    lines += _budgets_section()
     lines += _compute_section(runs, agents)
     path.write_text("\n".join(lines))
     return path
+
+
+def _budgets_section() -> list[str]:
+    """Every built-in agent's updates per profile, batch sizes and learning rates, read from its
+    code (its ``updates_per_profile`` and its config's defaults)."""
+    import dataclasses
+
+    from safeneg_bench.agents.registry import BUILTIN_AGENTS, resolve_agent
+    from safeneg_bench.profiles import PROFILES
+
+    rows = []
+    for name in BUILTIN_AGENTS:
+        agent_class = resolve_agent(name).load()
+        config = dataclasses.asdict(agent_class.config_class())
+        pick = lambda words: ", ".join(f"{k} {v:g}" for k, v in config.items()  # noqa: E731
+                                       if any(w in k for w in words) and isinstance(v, (int, float)))
+        rows.append([name, *(f"{agent_class.updates_per_profile[p]:,}" for p in PROFILES), pick(("batch",)),
+                     pick(("learning_rate", "_lr"))])
+    return ["## Budgets", "", "Gradient updates per profile, batch sizes and learning rates of every built-in agent,"
+            " as its code sets them.", "",
+            tabulate(rows, ["agent", *(f"updates ({p})" for p in PROFILES), "batch", "learning rates"],
+                     tablefmt="github"), ""]
 
 
 def _curves_section(ranked, agents, folder: Path) -> list[str]:
