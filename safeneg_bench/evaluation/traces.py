@@ -26,6 +26,7 @@ import inspect
 import json
 import os
 import tempfile
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
@@ -246,6 +247,17 @@ def trace_evaluation(act, task: TaskSpec, episodes: Sequence[Episode], result_pa
     path = traces_path(result_path)
     save_traces(path, traces)
     return path.name
+
+
+def evaluate_and_trace(act, task: TaskSpec, episodes: int, base_seed: int, result_path: Path,
+                       progress: bool = False) -> tuple[list[Episode], str | None, float]:
+    """A job's evaluation (:func:`~safeneg_bench.evaluation.rollout.evaluate`), then its first
+    episodes traced (:func:`trace_evaluation`): (episodes, the traces file's name or None, the
+    evaluation's seconds, tracing not counted)."""
+    started = time.perf_counter()
+    played = evaluate(act, task, episodes=episodes, base_seed=base_seed, progress=progress)
+    seconds = time.perf_counter() - started
+    return played, trace_evaluation(act, task, played, Path(result_path)), seconds
 
 
 def traces_path(result_path: str | os.PathLike) -> Path:

@@ -20,6 +20,7 @@ from safeneg_bench.data import SplitConfig, for_agent, make_split
 from safeneg_bench.data.sources import DataConfig
 from safeneg_bench.data.views import for_reference
 from safeneg_bench.evaluation.rollout import evaluate
+from safeneg_bench.evaluation.traces import evaluate_and_trace
 from safeneg_bench.profiles import budget_from, get_profile
 from safeneg_bench.agents.process import AgentError, AgentProcess
 from safeneg_bench.runs.results import Dataset, Identity, Result, ResultError, provenance, read_result, write_result
@@ -152,10 +153,10 @@ def _train_and_evaluate(job: Job, result: Result, settings: RunSettings) -> Resu
         checkpoint = job_path(job, settings).with_suffix(".pt")
         checkpoint.parent.mkdir(parents=True, exist_ok=True)
         agent.save(checkpoint)
-        started = time.perf_counter()
-        episodes = evaluate(agent.act, task, episodes=settings.num_episodes, base_seed=base_seed,
-                            progress=settings.progress)
+        # the first evaluation episodes are then traced for pictures (not timed; evaluation.traces)
+        episodes, traces, seconds = evaluate_and_trace(agent.act, task, settings.num_episodes, base_seed, checkpoint,
+                                                       progress=settings.progress)
         point(budget.updates, episodes)
     return dataclasses.replace(result, episodes=tuple(episodes), train_log=tuple(train_log), curve=tuple(curve),
-                               checkpoint=checkpoint.name,
-                               wall_time_s={"fit": fit_seconds, "evaluate": time.perf_counter() - started})
+                               checkpoint=checkpoint.name, traces=traces,
+                               wall_time_s={"fit": fit_seconds, "evaluate": seconds})
