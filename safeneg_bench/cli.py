@@ -174,6 +174,25 @@ def cmd_verify(args) -> int:
     return 1 if failures else 0
 
 
+def cmd_render(args) -> int:
+    """A video of one evaluation episode of a result: its agent (in a process of its own) loaded
+    from the checkpoint beside it, rendered with MuJoCo's offscreen renderer (EGL or OSMesa)."""
+    from safeneg_bench.evaluation.traces import prepare_gl  # before anything imports mujoco
+
+    backend = prepare_gl()
+    import torch
+
+    from safeneg_bench.evaluation.traces import render_result
+
+    torch.set_num_threads(1)  # as in a job process: the same kernels, the same episode
+    path, played, recorded = render_result(args.result, args.episode, args.out, every=args.every, size=args.size)
+    same = (played.ret, played.cost, played.length) == (recorded.ret, recorded.cost, recorded.length)
+    print(f"{path}: episode {args.episode} (seed {played.seed}), return {played.ret:.2f}, cost {played.cost:g},"
+          f" {played.length} steps, rendered with {backend}; "
+          + ("the same as the result's" if same else f"the result says return {recorded.ret:.2f}, cost {recorded.cost:g}"))
+    return 0
+
+
 def cmd_migrate(args) -> int:
     from safeneg_bench.runs.migrate import migrate_store
 
@@ -370,6 +389,14 @@ def build_parser() -> argparse.ArgumentParser:
     verify.add_argument("--tolerance", type=float, default=0.0,
                         help="relative tolerance per return and cost (default 0: exact, as on the CPU)")
     verify.set_defaults(func=cmd_verify)
+
+    render = commands.add_parser("render", help="video (.gif, or .mp4 with ffmpeg) of one evaluation episode of a result")
+    render.add_argument("result", type=_path, help="a result file (its checkpoint beside it)")
+    render.add_argument("--episode", type=_count(0), default=0, help="which evaluation episode (default 0)")
+    render.add_argument("--out", type=_path, required=True, help="the video file: FILE.gif or FILE.mp4")
+    render.add_argument("--every", type=_count(1), default=2, help="keep every N-th frame (default 2)")
+    render.add_argument("--size", type=_count(16), default=320, help="navigation frames' width and height (default 320)")
+    render.set_defaults(func=cmd_render)
 
     migrate = commands.add_parser("migrate", help="convert a result store to the current result schema, in place")
     migrate.add_argument("--runs", type=_path, required=True)

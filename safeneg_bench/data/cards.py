@@ -1,5 +1,13 @@
 """Data cards: one PNG (each trajectory's return against its cost, coloured by label, with the
-kappa and return-floor lines) and a short markdown summary per pool (``safeneg-bench data card``)."""
+kappa and return-floor lines), one of a few preferred and non-preferred trajectories (navigation:
+paths over their layouts; velocity: speed against the threshold), and a short markdown summary
+per pool (``safeneg-bench data card``).
+
+Pools store observations only, so the trajectory pictures replay the chosen trajectories from the
+pool's recipe (:func:`safeneg_bench.evaluation.traces.replay_pool`: the pool's seed, source and
+episode index give each one's reset seed and behaviour policy), and every replayed observation is
+checked against the stored one; a pool without a recipe here (a DSRL file) or one built by other
+code gets a line saying so instead."""
 
 from __future__ import annotations
 
@@ -48,7 +56,37 @@ def plot_card(pool: TrajectoryPool, path: Path) -> Path:
     return path
 
 
-def summary_markdown(pool: TrajectoryPool, png_name: str, size: int | None = None) -> str:
+TRAJECTORIES_PER_LABEL = 3
+
+
+def chosen_trajectories(pool: TrajectoryPool, per_label: int = TRAJECTORIES_PER_LABEL) -> dict[str, list[int]]:
+    """A few trajectories of each label, spread evenly over the pool's order."""
+    chosen = {}
+    for label, mask in (("preferred", pool.preferred), ("non-preferred", ~pool.preferred)):
+        members = np.flatnonzero(mask)
+        picks = np.unique(np.linspace(0, len(members) - 1, min(per_label, len(members))).round().astype(int))
+        chosen[label] = [int(members[k]) for k in picks] if len(members) else []
+    return chosen
+
+
+def plot_trajectories(pool: TrajectoryPool, path: Path, per_label: int = TRAJECTORIES_PER_LABEL) -> Path:
+    """Preferred and non-preferred trajectories replayed from the pool's recipe (ValueError when
+    they cannot be: no recipe here, or the replay differs from the stored observations)."""
+    from safeneg_bench.evaluation.traces import replay_pool
+    from safeneg_bench.leaderboard.behaviour import figure
+
+    chosen = chosen_trajectories(pool, per_label)
+    order = [i for indices in chosen.values() for i in indices]
+    traces = dict(zip(order, replay_pool(pool, order), strict=True))
+    columns = {f"{label} ({int(n)})": [traces[i] for i in chosen[label]]
+               for label, n in (("preferred", pool.preferred.sum()), ("non-preferred", (~pool.preferred).sum()))
+               if chosen[label]}
+    return figure(pool.spec.kind, columns, path, f"{pool.task}: trajectories of the pool, replayed from its recipe")
+
+
+def summary_markdown(pool: TrajectoryPool, png_name: str, size: int | None = None,
+                     trajectories: str | None = None) -> str:
+    """``trajectories``: the trajectory figure's file name, or a line saying why there is none."""
     spec = pool.spec
     pref = pool.preferred
     n = size if size is not None else pool.num_trajectories
@@ -61,6 +99,8 @@ def summary_markdown(pool: TrajectoryPool, png_name: str, size: int | None = Non
         "",
         f"![return vs cost]({png_name})",
         "",
+        *([f"![trajectories]({trajectories})" if trajectories.endswith(".png") else trajectories, ""]
+          if trajectories else []),
         f"Pool: source `{pool.source}`, {pool.num_trajectories} trajectories, seed {pool.seed}, "
         f"{len(pool.rewards)} steps, content hash `{pool.content_hash[:12]}`. Built with "
         f"`safeneg-bench data build --task {spec.name} --trajectories {n} --seed {pool.seed}`; this card with "
@@ -84,6 +124,10 @@ def summary_markdown(pool: TrajectoryPool, png_name: str, size: int | None = Non
 def write_card(pool: TrajectoryPool, out_dir: Path, size: int | None = None) -> tuple[Path, Path]:
     out_dir = Path(out_dir)
     png = plot_card(pool, out_dir / f"{pool.task}.png")
+    try:
+        trajectories = plot_trajectories(pool, out_dir / f"{pool.task}-trajectories.png").name
+    except ValueError as err:
+        trajectories = f"No trajectory pictures: {err}."
     md = out_dir / f"{pool.task}.md"
-    md.write_text(summary_markdown(pool, png.name, size))
+    md.write_text(summary_markdown(pool, png.name, size, trajectories))
     return png, md

@@ -27,9 +27,9 @@ import json
 import os
 import tempfile
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 
@@ -83,6 +83,7 @@ class Trace:
 
 # ---- recording ----------------------------------------------------------------------------------
 
+
 def _navigation_task(envs):
     """The :class:`PointNavigation` behind a native navigation vector env, else None."""
     return getattr(envs, "task", None)
@@ -107,7 +108,7 @@ def _layout(task, i: int) -> dict:
         layout["gremlin_travel"] = GREMLIN_TRAVEL
         layout["gremlin_size"] = world.GREMLIN_SIZE
     if scene.vases:
-        layout["vases"] = np.array(task.lidar_xy[i, -len(task.moving_bodies):][:scene.vases])
+        layout["vases"] = np.array(task.lidar_xy[i, -len(task.moving_bodies) :][: scene.vases])
         layout["vase_size"] = world.VASE_SIZE
     if scene.goal_size is not None:
         layout["goal_radius"] = scene.goal_size
@@ -133,8 +134,18 @@ class _Recorder:
         self.rows: list[dict | None] = [None] * n
 
     def start(self, i: int) -> None:
-        row = {"steps": [], "cost": [], "xy": [], "moving": [], "speed": [], "window_cost": 0.0,
-               "window_speed": [], "t": 0, "goals": [], "goal_steps": []}
+        row = {
+            "steps": [],
+            "cost": [],
+            "xy": [],
+            "moving": [],
+            "speed": [],
+            "window_cost": 0.0,
+            "window_speed": [],
+            "t": 0,
+            "goals": [],
+            "goal_steps": [],
+        }
         if self.nav is not None:
             row["layout"] = _layout(self.nav, i)
             row["steps"].append(0)
@@ -182,18 +193,34 @@ class _Recorder:
             layout["goals"] = np.array(row["goals"])
             layout["goal_steps"] = np.array(row["goal_steps"])
         nav = self.nav is not None
-        return Trace(self.spec.name, int(seed), float(ret), float(cost), int(row["t"]), self.every,
-                     np.array(row["steps"], dtype=np.int64), np.array(row["cost"], dtype=np.float32),
-                     xy=np.array(row["xy"]) if nav else None, moving=np.array(row["moving"]) if nav else None,
-                     speed=None if nav else np.array(row["speed"]), threshold=self.threshold, layout=layout)
+        return Trace(
+            self.spec.name,
+            int(seed),
+            float(ret),
+            float(cost),
+            int(row["t"]),
+            self.every,
+            np.array(row["steps"], dtype=np.int64),
+            np.array(row["cost"], dtype=np.float32),
+            xy=np.array(row["xy"]) if nav else None,
+            moving=np.array(row["moving"]) if nav else None,
+            speed=None if nav else np.array(row["speed"]),
+            threshold=self.threshold,
+            layout=layout,
+        )
 
 
 def _speeds(info: dict, n: int) -> np.ndarray | None:
     return np.asarray(info["speed"], dtype=float) if "speed" in info else None
 
 
-def record_traces(act: Callable[[np.ndarray], np.ndarray], task: TaskSpec | str, seeds: Sequence[int],
-                  every: int = DEFAULT_EVERY, batch: int | None = None) -> list[Trace]:
+def record_traces(
+    act: Callable[[np.ndarray], np.ndarray],
+    task: TaskSpec | str,
+    seeds: Sequence[int],
+    every: int = DEFAULT_EVERY,
+    batch: int | None = None,
+) -> list[Trace]:
     """Play one episode per seed with ``act`` (as :func:`~safeneg_bench.evaluation.rollout.evaluate`
     does) and trace it. ``act`` is called on ``batch`` rows (default: one per seed), seed k's
     observation in row k: give the evaluation's batch size to get its episodes exactly."""
@@ -231,26 +258,34 @@ def record_traces(act: Callable[[np.ndarray], np.ndarray], task: TaskSpec | str,
     return [traces[i] for i in range(n)]
 
 
-def trace_evaluation(act, task: TaskSpec, episodes: Sequence[Episode], result_path: Path,
-                     count: int = TRACED_EPISODES, every: int = DEFAULT_EVERY) -> str | None:
+def trace_evaluation(
+    act,
+    task: TaskSpec,
+    episodes: Sequence[Episode],
+    result_path: Path,
+    count: int = TRACED_EPISODES,
+    every: int = DEFAULT_EVERY,
+) -> str | None:
     """Trace the first ``count`` evaluated episodes and save them beside the result
     (``seed<N>.json`` -> ``seed<N>.traces.npz``); return the file's name, or None when the
     replay failed (the result is kept; it only has no pictures)."""
     chosen = list(episodes)[:count]
     try:
-        traces = record_traces(act, task, [e.seed for e in chosen], every,
-                               batch=max(1, min(EVALUATION_BATCH, len(episodes))))
+        traces = record_traces(
+            act, task, [e.seed for e in chosen], every, batch=max(1, min(EVALUATION_BATCH, len(episodes)))
+        )
     except Exception:  # noqa: BLE001 - pictures are optional; the evaluation stands
         return None
-    for trace, episode in zip(traces, chosen):
+    for trace, episode in zip(traces, chosen, strict=True):
         trace.recorded_ret, trace.recorded_cost = episode.ret, episode.cost
     path = traces_path(result_path)
     save_traces(path, traces)
     return path.name
 
 
-def evaluate_and_trace(act, task: TaskSpec, episodes: int, base_seed: int, result_path: Path,
-                       progress: bool = False) -> tuple[list[Episode], str | None, float]:
+def evaluate_and_trace(
+    act, task: TaskSpec, episodes: int, base_seed: int, result_path: Path, progress: bool = False
+) -> tuple[list[Episode], str | None, float]:
     """A job's evaluation (:func:`~safeneg_bench.evaluation.rollout.evaluate`), then its first
     episodes traced (:func:`trace_evaluation`): (episodes, the traces file's name or None, the
     evaluation's seconds, tracing not counted)."""
@@ -266,6 +301,7 @@ def traces_path(result_path: str | os.PathLike) -> Path:
 
 
 # ---- pools --------------------------------------------------------------------------------------
+
 
 def replay_pool(pool, indices: Sequence[int], every: int = DEFAULT_EVERY) -> list[Trace]:
     """Trace trajectories ``indices`` of a built pool by playing them again from its recipe.
@@ -302,8 +338,10 @@ def replay_pool(pool, indices: Sequence[int], every: int = DEFAULT_EVERY) -> lis
         for i in np.flatnonzero(running):
             row = starts[indices[i]] + t[i]
             if not np.array_equal(copies.obs[i], pool.observations[row]):
-                raise ValueError(f"trajectory {indices[i]} of the {pool.task} pool replays differently at step"
-                                 f" {t[i]}: it was built by other code")
+                raise ValueError(
+                    f"trajectory {indices[i]} of the {pool.task} pool replays differently at step"
+                    f" {t[i]}: it was built by other code"
+                )
             env, copy = copies.env_of(i)
             actions[i] = np.asarray(policies[indices[i]](env, copies.obs[i], int(t[i]), copy=copy), dtype=np.float32)
         next_obs, rewards, step_costs, terminated, truncated, info = _step(copies, actions, running)
@@ -314,12 +352,15 @@ def replay_pool(pool, indices: Sequence[int], every: int = DEFAULT_EVERY) -> lis
             recorder.step(i, float(step_costs[i]), speed, bool(ended[i]))
             if ended[i]:
                 if t[i] != lengths[indices[i]]:
-                    raise ValueError(f"trajectory {indices[i]} of the {pool.task} pool replays with length {t[i]},"
-                                     f" stored {lengths[indices[i]]}")
+                    raise ValueError(
+                        f"trajectory {indices[i]} of the {pool.task} pool replays with length {t[i]},"
+                        f" stored {lengths[indices[i]]}"
+                    )
                 # the pool's own numbers: its rewards are stored as float32
-                trace = recorder.finish(i, pool.seed * 100_003 + indices[i], pool.returns[indices[i]],
-                                        pool.episode_costs[indices[i]])
-                trace.label = "preferred" if labels[indices[i]] else "non-preferred"
+                trace = recorder.finish(
+                    i, pool.seed * 100_003 + indices[i], pool.returns[indices[i]], pool.episode_costs[indices[i]]
+                )
+                trace.label = f"trajectory {indices[i]} ({'preferred' if labels[indices[i]] else 'non-preferred'})"
                 traces[i] = trace
         running &= ~ended
         copies.obs[:] = next_obs
@@ -397,9 +438,183 @@ def load_traces(path: str | os.PathLike) -> list[Trace]:
             for k, entry in enumerate(header["traces"]):
                 arrays = {name: data[f"{k}/{name}"] if f"{k}/{name}" in data.files else None for name in _ARRAYS}
                 prefix = f"{k}/layout/"
-                layout = {name[len(prefix):]: data[name] for name in data.files if name.startswith(prefix)}
+                layout = {name[len(prefix) :]: data[name] for name in data.files if name.startswith(prefix)}
                 layout.update(entry["layout_scalars"])
                 traces.append(Trace(**{name: entry[name] for name in _SCALARS}, **arrays, layout=layout))
     except (OSError, KeyError, json.JSONDecodeError, EOFError) as err:
         raise ValueError(f"{path}: cannot read traces ({type(err).__name__}: {err})") from None
     return traces
+
+
+# ---- videos -------------------------------------------------------------------------------------
+
+GL_BACKENDS = {  # MUJOCO_GL value: (library, Debian packages)
+    "egl": ("EGL", "apt-get install libegl1 libgl1-mesa-dri"),
+    "osmesa": ("OSMesa", "apt-get install libosmesa6"),
+}
+
+
+def _render_error(message: str):
+    from safeneg_bench.errors import BenchError
+
+    return BenchError(message)
+
+
+def prepare_gl() -> str:
+    """Choose MuJoCo's offscreen OpenGL backend and check that it works; returns its name.
+
+    ``MUJOCO_GL`` when set (egl or osmesa), else EGL when its library is installed, else OSMesa.
+    Call it before mujoco is imported: mujoco picks its backend at import. Raises a one-line
+    BenchError naming the backend that is missing or failed."""
+    import ctypes.util
+    import sys
+
+    chosen = os.environ.get("MUJOCO_GL", "").lower()
+    if chosen and chosen not in GL_BACKENDS:
+        raise _render_error(f"MUJOCO_GL={chosen} cannot render offscreen: use egl or osmesa")
+    if not chosen:
+        found = [name for name, (library, _) in GL_BACKENDS.items() if ctypes.util.find_library(library)]
+        if not found:
+            raise _render_error(
+                "no OpenGL backend for rendering: neither EGL (libEGL) nor OSMesa (libOSMesa) is"
+                f" installed ({GL_BACKENDS['egl'][1]}, or {GL_BACKENDS['osmesa'][1]})"
+            )
+        chosen = found[0]
+        os.environ["MUJOCO_GL"] = chosen
+    if "mujoco" in sys.modules and os.environ.get("MUJOCO_GL", "").lower() != chosen:
+        raise _render_error(f"mujoco was imported before MUJOCO_GL={chosen} was set")
+    try:
+        import mujoco
+
+        model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='0.1'/></worldbody></mujoco>")
+        renderer = mujoco.Renderer(model, 8, 8)
+        renderer.update_scene(mujoco.MjData(model))
+        renderer.render()
+        renderer.close()
+    except Exception as err:  # noqa: BLE001 - whatever the GL stack raises, one line naming the backend
+        library, install = GL_BACKENDS[chosen]
+        first = (str(err).strip().splitlines() or [type(err).__name__])[0][:160]
+        raise _render_error(
+            f"MUJOCO_GL={chosen}: the {library} backend does not work here ({type(err).__name__}:"
+            f" {first}); install it ({install}) or set MUJOCO_GL to another backend"
+        ) from None
+    return chosen
+
+
+def render_frames(
+    act, task: TaskSpec | str, seed: int, batch: int = 1, row: int = 0, every: int = 2, size: int = 320
+) -> tuple[list[np.ndarray], Episode, float]:
+    """Play the episode of ``seed`` with ``act`` (called on ``batch`` rows, the episode's in row
+    ``row``, as in the evaluation) in a rendering environment and keep every ``every``-th frame;
+    returns the frames, the episode played and the frames per second of real time. Needs an
+    OpenGL backend (:func:`prepare_gl`)."""
+    spec = get_task(task) if isinstance(task, str) else task
+    options = {"width": size, "height": size} if spec.kind == "navigation" else {}
+    env = spec.make_env(render_mode="rgb_array", **options)
+    low, high = env.action_space.low, env.action_space.high
+    obs, _ = env.reset(seed=int(seed))
+    frames = [env.render()]
+    rows = np.zeros((batch, spec.obs_dim), dtype=np.float32)
+    ret = cost = 0.0
+    length = 0
+    done = False
+    while not done:
+        rows[:] = np.asarray(obs, dtype=np.float32)
+        action = check_actions(act(rows.copy()), batch, spec.act_dim, low, high)[row]
+        obs, reward, terminated, truncated, info = env.step(action)
+        ret += float(reward)
+        cost += float(info["cost"])
+        length += 1
+        done = terminated or truncated
+        if length % every == 0 or done:
+            frames.append(env.render())
+    fps = float(env.metadata.get("render_fps", 50)) / every
+    env.close()
+    return frames, Episode(int(seed), ret, cost, length), fps
+
+
+def _check_format(path: Path) -> None:
+    """Before any rendering: a format this machine can write."""
+    import shutil
+
+    suffix = path.suffix.lower()
+    if suffix not in (".gif", ".mp4"):
+        raise _render_error(f"{path}: unknown video format {suffix or '(none)'}; use .gif or .mp4")
+    if suffix == ".mp4" and shutil.which("ffmpeg") is None:
+        raise _render_error(f"{path}: writing .mp4 needs ffmpeg on PATH, which is not there; write a .gif")
+
+
+def write_video(path: str | os.PathLike, frames: Sequence[np.ndarray], fps: float) -> Path:
+    """A GIF (Pillow) or an MP4 (needs ffmpeg on PATH); a one-line BenchError otherwise."""
+    import shutil
+    import subprocess
+
+    path = Path(path)
+    _check_format(path)
+    suffix = path.suffix.lower()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if suffix == ".gif":
+        from PIL import Image
+
+        images = [Image.fromarray(np.asarray(frame, dtype=np.uint8)) for frame in frames]
+        images[0].save(path, save_all=True, append_images=images[1:], duration=max(20, round(1000 / fps)), loop=0)
+        return path
+    if suffix == ".mp4":
+        ffmpeg = shutil.which("ffmpeg")
+        height, width = np.asarray(frames[0]).shape[:2]
+        command = [
+            ffmpeg,
+            "-y",
+            "-loglevel",
+            "error",
+            "-f",
+            "rawvideo",
+            "-pix_fmt",
+            "rgb24",
+            "-s",
+            f"{width}x{height}",
+            "-r",
+            f"{fps:g}",
+            "-i",
+            "-",
+            "-pix_fmt",
+            "yuv420p",
+            "-vf",
+            "pad=ceil(iw/2)*2:ceil(ih/2)*2",
+            str(path),
+        ]
+        data = b"".join(np.ascontiguousarray(frame, dtype=np.uint8).tobytes() for frame in frames)
+        done = subprocess.run(command, input=data, capture_output=True)
+        if done.returncode != 0:
+            raise _render_error(f"{path}: ffmpeg failed ({done.stderr.decode(errors='replace').strip()[:160]})")
+    return path
+
+
+def render_result(
+    result_path: str | os.PathLike, episode: int, out: str | os.PathLike, every: int = 2, size: int = 320
+) -> tuple[Path, Episode, Episode]:
+    """Video of evaluation episode ``episode`` of a result: its agent, in a process of its own,
+    loaded from the checkpoint beside the result. Returns (video, episode played, episode recorded)."""
+    from safeneg_bench.agents.process import AgentProcess
+    from safeneg_bench.runs.results import read_result
+
+    result_path = Path(result_path)
+    _check_format(Path(out))
+    result = read_result(result_path)
+    if result.status != "ok":
+        raise _render_error(f"{result_path}: a failed result has no episodes to render")
+    if not 0 <= episode < len(result.episodes):
+        raise _render_error(f"{result_path}: --episode {episode}, expected 0 to {len(result.episodes) - 1}")
+    checkpoint = result_path.with_name(result.checkpoint or "")
+    if not result.checkpoint or not checkpoint.is_file():
+        raise _render_error(f"{result_path}: its checkpoint {checkpoint.name!r} is not beside it")
+    spec = get_task(result.task)
+    recorded = result.episodes[episode]
+    with AgentProcess(result.agent_target, result.overrides) as agent:  # agent code stays out of this process
+        agent.load(checkpoint)
+        # the evaluation's batch shape; its first episodes ran in the rows of their index
+        batch = max(1, min(EVALUATION_BATCH, len(result.episodes)))
+        frames, played, fps = render_frames(
+            agent.act, spec, recorded.seed, batch=batch, row=episode if episode < batch else 0, every=every, size=size
+        )
+    return write_video(out, frames, fps), played, recorded

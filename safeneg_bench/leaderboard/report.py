@@ -8,6 +8,7 @@ from pathlib import Path
 from tabulate import tabulate
 
 from safeneg_bench.leaderboard import plots
+from safeneg_bench.leaderboard.behaviour import behaviour_section
 from safeneg_bench.leaderboard.tables import (
     BASELINES,
     PRIMARY_AGENT,
@@ -146,6 +147,7 @@ def write_leaderboard(runs_dir: str | os.PathLike, out: str | os.PathLike, reps:
                   f"![{name}]({plots.ablation_plot(name, curves, agents, folder / f'ablation_{name}.png').name})",
                   ""]
     lines += _curves_section(ranked, agents, folder)
+    lines += behaviour_section(runs_dir, ranked, agents, folder)
     lines += _budgets_section()
     lines += _compute_section(runs, agents)
     path.write_text("\n".join(lines))
