@@ -433,7 +433,7 @@ def load_traces(path: str | os.PathLike) -> list[Trace]:
         with np.load(path, allow_pickle=False) as data:
             header = json.loads(str(data["header"]))
             if header.get("format") != FORMAT:
-                raise ValueError(f"{path}: not a traces file (format {header.get('format')!r})")
+                raise KeyError(f"format {header.get('format')!r}, expected {FORMAT!r}")
             traces = []
             for k, entry in enumerate(header["traces"]):
                 arrays = {name: data[f"{k}/{name}"] if f"{k}/{name}" in data.files else None for name in _ARRAYS}
@@ -441,8 +441,9 @@ def load_traces(path: str | os.PathLike) -> list[Trace]:
                 layout = {name[len(prefix) :]: data[name] for name in data.files if name.startswith(prefix)}
                 layout.update(entry["layout_scalars"])
                 traces.append(Trace(**{name: entry[name] for name in _SCALARS}, **arrays, layout=layout))
-    except (OSError, KeyError, json.JSONDecodeError, EOFError) as err:
-        raise ValueError(f"{path}: cannot read traces ({type(err).__name__}: {err})") from None
+    except (OSError, KeyError, TypeError, ValueError, EOFError) as err:  # not a file save_traces wrote
+        first = (str(err).strip().splitlines() or [""])[0][:120]
+        raise ValueError(f"{path}: cannot read traces ({type(err).__name__}: {first})") from None
     return traces
 
 
