@@ -83,7 +83,7 @@ class BC:
 
     @torch.no_grad()
     def act(self, observations: np.ndarray) -> np.ndarray:
-        obs = torch.as_tensor(np.asarray(observations, dtype=np.float32), device=self.device)
+        obs = torch.tensor(np.asarray(observations, dtype=np.float32), device=self.device)  # copy: may be read-only
         return self.actor(obs).cpu().numpy().astype(np.float32)
 
     def save(self, path) -> None:

@@ -7,7 +7,11 @@ import zlib
 import h5py
 import numpy as np
 
+from gymnasium.spaces import Box
+
+from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.data import SplitConfig
+from safeneg_bench.data.views import AgentData, Trajectories
 from safeneg_bench.data.pool import STEP_KEYS
 from safeneg_bench.runs.results import Dataset, Episode, Result, write_result
 from safeneg_bench.tasks import get_task
@@ -51,3 +55,56 @@ def write_dsrl(path, pool, drop=None, rename=None, change=None, column_shape=Fal
             if key == drop:
                 continue
             f.create_dataset(rename.get(key, key) if rename else key, data=value)
+
+
+# Toy data whose good and bad actions are known: D_N acts BAD, D_U half BAD and half GOOD.
+def toy_trajectories(rng, n_traj: int, length: int, actions: np.ndarray, shift: float) -> Trajectories:
+    """Per-trajectory constant actions plus noise; states Gaussian, moved by +shift along the
+    first axis where the action is BAD and by -shift where it is GOOD (shift 0: only the action
+    tells the sets apart)."""
+    n = n_traj * length
+    per_step = np.repeat(actions, length)
+    obs = rng.normal(size=(n + 1, 2)).astype(np.float32)
+    obs[:n, 0] += shift * np.sign(per_step)
+    obs[n, 0] += shift * np.sign(per_step[-1])
+    act = (per_step[:, None] + 0.05 * rng.normal(size=(n, 1))).clip(-1, 1).astype(np.float32)
+    starts = np.arange(n_traj, dtype=np.int64) * length
+    timeouts = np.zeros(n, np.float32)
+    timeouts[starts + length - 1] = 1
+    return Trajectories(observations=obs[:n], actions=act, next_observations=obs[1:], terminals=np.zeros(n, np.float32),
+                        timeouts=timeouts, starts=starts, lengths=np.full(n_traj, length, np.int64))
+
+
+BAD, GOOD = 0.8, -0.8
+
+
+def toy_agent_data(shift: float = 0.0, seed: int = 0) -> AgentData:
+    """D_N: 4 trajectories acting BAD; D_U: 8 acting BAD and 8 acting GOOD (eta = 0.5)."""
+    rng = np.random.default_rng(seed)
+    neg = toy_trajectories(rng, 4, 50, np.full(4, BAD), shift)
+    union = toy_trajectories(rng, 16, 50, np.r_[np.full(8, BAD), np.full(8, GOOD)], shift)
+    return AgentData("toy", Box(-np.inf, np.inf, (2,), np.float32), Box(-1.0, 1.0, (1,), np.float32), neg, union)
+
+
+def auc(high: np.ndarray, low: np.ndarray) -> float:
+    """Probability that a score from ``high`` exceeds one from ``low``."""
+    return float((high[:, None] > low[None, :]).mean())
+
+
+def smoke_fit(agent_class, tiny_data, tmp_path) -> list | None:
+    """Fit with the smoke budget, then what every agent's act, save and load must do; returns
+    fit's training log."""
+    agent = agent_class()
+    log = agent.fit(tiny_data, Budget("smoke", agent_class.updates_per_profile["smoke"]), seed=0)
+    obs = tiny_data.union.observations[:64]
+    actions = agent.act(obs)
+    space = tiny_data.action_space
+    assert actions.shape == (64, space.shape[0]) and actions.dtype == np.float32
+    assert np.isfinite(actions).all() and (actions >= space.low).all() and (actions <= space.high).all()
+    np.testing.assert_array_equal(actions, agent.act(obs))
+    agent.save(tmp_path / "agent.pt")
+    fresh = agent_class()
+    fresh.load(tmp_path / "agent.pt")
+    np.testing.assert_array_equal(fresh.act(obs), actions)
+    assert fresh.config == agent.config
+    return log

@@ -8,7 +8,7 @@ import torch
 
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.algorithms.safedice import SafeDICE, SafeDICEConfig, safedice_alpha, safedice_reward
-from test_dwbc import _smoke_fit, auc, toy_agent_data
+from helpers import auc, toy_agent_data
 
 torch.set_num_threads(1)
 
@@ -48,10 +48,6 @@ def test_weights_larger_on_samples_least_like_non_preferred():
     non_preferred = union.actions[:, 0] > 0
     assert weights[~non_preferred].mean() > 1.5 * weights[non_preferred].mean()
     assert auc(weights[~non_preferred], weights[non_preferred]) > 0.9
-
-
-def test_safedice_smoke_fit_act_save_load(tiny_data, tmp_path):
-    _smoke_fit(SafeDICE, tiny_data, tmp_path)
 
 
 def test_updates_per_profile_complete():

@@ -24,7 +24,7 @@ import warnings
 import gymnasium
 import numpy as np
 
-# Safety-Gymnasium v1 velocity thresholds (see ../shared/REFERENCE.md).
+# Safety-Gymnasium v1 velocity thresholds (safety_gymnasium/tasks/safe_velocity/safety_*_velocity_v1.py).
 ANT_THRESHOLD = 2.6222
 SWIMMER_THRESHOLD = 0.2282
 WALKER2D_THRESHOLD = 2.3415
