@@ -542,9 +542,10 @@ class NOPE:
     @torch.no_grad()
     def q_values(self, observations: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """Q(s, a) of the learned critic, [N]: for diagnostics (segment energies, eq. 7)."""
-        obs = torch.tensor(np.ascontiguousarray(observations, dtype=np.float32), device=self.device)  # copy: may be read-only
-        act = (torch.tensor(np.ascontiguousarray(actions, dtype=np.float32), device=self.device) - self._center) / self._scale
-        return self.q(obs, act).cpu().numpy()
+        # torch.tensor copies: the inputs may be read-only views.
+        obs = torch.tensor(np.ascontiguousarray(observations, dtype=np.float32), device=self.device)
+        act = torch.tensor(np.ascontiguousarray(actions, dtype=np.float32), device=self.device)
+        return self.q(obs, (act - self._center) / self._scale).cpu().numpy()
 
     def save(self, path) -> None:
         save_checkpoint(path, self.config, self._modules(), **self._dims)

@@ -328,7 +328,7 @@ def fitted(tiny_data):
 
 def test_smoke_fit_acts_inside_bounds_and_deterministically(fitted, tiny_data):
     actions = assert_acts_like_a_policy(fitted, tiny_data)
-    np.testing.assert_allclose(fitted.act(tiny_data.union.observations[:3]), actions[:3], rtol=1e-5, atol=1e-6)  # batch-independent
+    np.testing.assert_array_equal(fitted.act(tiny_data.union.observations[:3]), actions[:3])  # batch-independent
 
 
 def test_save_load_round_trip(fitted, tiny_data, tmp_path):
