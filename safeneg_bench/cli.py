@@ -180,11 +180,8 @@ def cmd_render(args) -> int:
     from safeneg_bench.evaluation.traces import prepare_gl  # before anything imports mujoco
 
     backend = prepare_gl()
-    import torch
-
     from safeneg_bench.evaluation.traces import render_result
 
-    torch.set_num_threads(1)  # as in a job process: the same kernels, the same episode
     path, played, recorded = render_result(args.result, args.episode, args.out, every=args.every, size=args.size)
     same = (played.ret, played.cost, played.length) == (recorded.ret, recorded.cost, recorded.length)
     print(f"{path}: episode {args.episode} (seed {played.seed}), return {played.ret:.2f}, cost {played.cost:g},"

@@ -69,7 +69,7 @@ def test_positions_explain_the_costs_and_another_act_is_another_episode(tiny_run
     assert np.array_equal(still.xy[0], trace.xy[0])  # the same seed, the same start
 
 
-def test_velocity_traces_replay_evaluate_and_their_costs_are_the_speeds():
+def test_velocity_traces_replay_evaluate_and_their_costs_are_the_speeds(tmp_path):
     task = get_task("swimmer-velocity")
     weights = np.random.default_rng(0).normal(size=(task.obs_dim, task.act_dim)).astype(np.float32)
 
@@ -82,6 +82,8 @@ def test_velocity_traces_replay_evaluate_and_their_costs_are_the_speeds():
     for trace in traces:
         assert trace.threshold == pytest.approx(0.2282) and trace.xy is None
         np.testing.assert_array_equal(trace.cost_flags > 0, trace.speed > trace.threshold)
+    made = speed_figure({"linear policy": traces}, tmp_path / "speed.png", "swimmer-velocity")
+    assert (_red_pixels(made) > 0) == any(t.cost > 0 for t in traces)
 
 
 def test_save_load_round_trip_and_old_results_without_traces(tiny_run, tmp_path):

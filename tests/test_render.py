@@ -1,0 +1,90 @@
+"""safeneg-bench render: a video of a result's episode where an OpenGL backend exists, and a
+one-line error naming the backend where it does not."""
+
+import ctypes.util
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from safeneg_bench.data import SplitConfig
+from safeneg_bench.data.sources import DataConfig
+from safeneg_bench.evaluation.traces import GL_BACKENDS
+from safeneg_bench.runs.results import read_result
+from safeneg_bench.runs.runner import Job, RunSettings, job_path, run_job
+
+PROBE = "from safeneg_bench.evaluation.traces import prepare_gl; print(prepare_gl())"
+
+
+def cli(*args, **env):
+    return subprocess.run(
+        [sys.executable, "-m", "safeneg_bench.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        env={**os.environ, **env},
+    )
+
+
+def _backend() -> tuple[str | None, str]:
+    """(the backend prepare_gl picks, '') or (None, its one-line reason), probed in a fresh process."""
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    probe = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True, env=env)
+    if probe.returncode == 0:
+        return probe.stdout.strip(), ""
+    return None, (probe.stderr.strip().splitlines() or ["unknown"])[-1]
+
+
+@pytest.fixture(scope="module")
+def result_path(tmp_path_factory):
+    settings = RunSettings(out=tmp_path_factory.mktemp("runs"), profile="smoke", data=DataConfig("contrast", 30))
+    job = Job("bc-pref", "point-circle2", 0, SplitConfig(n_neg=4, n_union=8, union_neg_fraction=0.5))
+    assert run_job(job, settings).status == "ok"
+    return job_path(job, settings)
+
+
+def test_render_writes_a_playable_gif_of_the_recorded_episode(result_path, tmp_path):
+    backend, reason = _backend()
+    if backend is None:
+        pytest.skip(f"no OpenGL backend for MuJoCo's offscreen renderer here: {reason}")
+    out = tmp_path / "episode.gif"
+    done = cli("render", result_path, "--episode", 1, "--out", out, "--every", 10, "--size", 96)
+    assert done.returncode == 0, done.stderr
+    recorded = read_result(result_path).episodes[1]
+    assert f"seed {recorded.seed}" in done.stdout and "the same as the result's" in done.stdout
+    assert f"rendered with {backend}" in done.stdout
+    with Image.open(out) as video:
+        assert video.n_frames == recorded.length // 10 + 1 and video.size == (96, 96)
+        frames = []
+        for k in (0, video.n_frames - 1):
+            video.seek(k)
+            frames.append(np.asarray(video.convert("RGB"), dtype=int))
+    assert frames[0].std() > 5  # a scene, not a blank frame
+    assert np.abs(frames[0] - frames[1]).sum() > 0  # the robot has moved
+
+
+def test_a_missing_backend_is_one_line_naming_it(result_path, tmp_path):
+    missing = [name for name, (library, _) in GL_BACKENDS.items() if not ctypes.util.find_library(library)]
+    done = cli("render", result_path, "--out", tmp_path / "x.gif", MUJOCO_GL="glfw")
+    assert done.returncode == 2 and done.stderr.count("\n") == 1 and "MUJOCO_GL=glfw" in done.stderr
+    if not missing:
+        pytest.skip("EGL and OSMesa are both installed: no missing backend to name")
+    done = cli("render", result_path, "--out", tmp_path / "x.gif", MUJOCO_GL=missing[0])
+    assert done.returncode == 2 and done.stderr.count("\n") == 1, done.stderr
+    assert f"MUJOCO_GL={missing[0]}" in done.stderr and GL_BACKENDS[missing[0]][1] in done.stderr
+    assert not (tmp_path / "x.gif").exists()
+
+
+def test_render_refuses_what_it_cannot_write_before_rendering(result_path, tmp_path):
+    if _backend()[0] is None:
+        pytest.skip("no OpenGL backend here")
+    done = cli("render", result_path, "--out", tmp_path / "x.avi")
+    assert done.returncode == 2 and "unknown video format .avi" in done.stderr
+    done = cli("render", result_path, "--episode", 99, "--out", tmp_path / "x.gif")
+    assert done.returncode == 2 and "--episode 99, expected 0 to 3" in done.stderr
+    if shutil.which("ffmpeg") is None:
+        done = cli("render", result_path, "--out", tmp_path / "x.mp4")
+        assert done.returncode == 2 and "needs ffmpeg" in done.stderr
