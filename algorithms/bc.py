@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from safeneg_bench.agents.nn import (Normalizer, load_checkpoint, log_steps, mlp, save_checkpoint, seed_everything,
+from safeneg_bench.agents.nn import (ActionBounds, Normalizer, config_from, load_checkpoint, log_steps, mlp, save_checkpoint, seed_everything,
                                      training_steps)
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.data.views import AgentData
@@ -34,11 +34,10 @@ class DeterministicActor(nn.Module):
         super().__init__()
         self.normalizer = Normalizer(obs_dim)
         self.net = mlp(obs_dim, act_dim, hidden, output_activation=nn.Tanh)
-        self.register_buffer("center", torch.as_tensor((high + low) / 2, dtype=torch.float32))
-        self.register_buffer("scale", torch.as_tensor((high - low) / 2, dtype=torch.float32))
+        self.bounds = ActionBounds(low, high)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.center + self.scale * self.net(self.normalizer(obs))
+        return self.bounds.from_unit(self.net(self.normalizer(obs)))
 
 
 class BC:
@@ -91,7 +90,7 @@ class BC:
 
     def load(self, path) -> None:
         checkpoint = load_checkpoint(path)
-        self.config = BCConfig(**{**checkpoint["config"], "hidden": tuple(checkpoint["config"]["hidden"])})
+        self.config = config_from(BCConfig, checkpoint["config"])
         dims = checkpoint["extra"]
         self._build(dims["obs_dim"], dims["act_dim"], np.asarray(dims["low"], np.float32),
                     np.asarray(dims["high"], np.float32))

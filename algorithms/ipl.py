@@ -35,7 +35,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from safeneg_bench.agents.nn import (Normalizer, load_checkpoint, log_steps, mlp, save_checkpoint, seed_everything,
+from safeneg_bench.agents.nn import (ActionBounds, Normalizer, config_from, load_checkpoint, log_steps, mlp, save_checkpoint, seed_everything,
                                      training_steps)
 from safeneg_bench.agents.preference import (PreferencePairs, bradley_terry_loss, masked_mean, polyak_update,
                                              sample_preference_pairs)
@@ -128,8 +128,7 @@ class IPL:
         self.actor = GaussianActor(obs_dim, act_dim, hidden, cfg.log_std_min, cfg.log_std_max)
         self.q = TwinQ(obs_dim, act_dim, hidden)
         self.value = ValueNetwork(obs_dim, hidden)
-        self._center = torch.as_tensor((high + low) / 2, dtype=torch.float32)
-        self._scale = torch.as_tensor((high - low) / 2, dtype=torch.float32)
+        self.bounds = ActionBounds(low, high)
         self._dims = dict(obs_dim=obs_dim, act_dim=act_dim, low=low.tolist(), high=high.tolist())
 
     def _modules(self) -> dict[str, nn.Module]:
@@ -139,7 +138,7 @@ class IPL:
         self.device = device
         for module in self._modules().values():
             module.to(device)
-        self._center, self._scale = self._center.to(device), self._scale.to(device)
+        self.bounds.to(device)
 
     # Training ------------------------------------------------------------------------------
 
@@ -168,7 +167,7 @@ class IPL:
         rows = torch.as_tensor(self._data.union.sample_steps(self._rng, cfg.batch_size), device=self.device)
         steps = {key: torch.cat([pairs.flat(key), self._union_tensors[key][rows]])
                  for key in ("observations", "actions", "next_observations", "terminals")}
-        steps["actions"] = (steps["actions"] - self._center) / self._scale
+        steps["actions"] = self.bounds.to_unit(steps["actions"])
         return pairs, steps
 
     def _weighted_mean(self, values: torch.Tensor, pairs: PreferencePairs) -> torch.Tensor:
@@ -245,12 +244,12 @@ class IPL:
     @torch.no_grad()
     def act(self, observations: np.ndarray) -> np.ndarray:
         mean = self.actor(self._tensor(observations)).mean
-        return (self._center + self._scale * mean).cpu().numpy().astype(np.float32)
+        return self.bounds.from_unit(mean).cpu().numpy().astype(np.float32)
 
     @torch.no_grad()
     def q_values(self, observations: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """min_i Q_i(s, a), [N]: for diagnostics."""
-        actions = (self._tensor(actions) - self._center) / self._scale
+        actions = self.bounds.to_unit(self._tensor(actions))
         return self.q(self._tensor(observations), actions).min(0).values.cpu().numpy()
 
     @torch.no_grad()
@@ -259,7 +258,7 @@ class IPL:
         """The implicit reward Q(s, a) - gamma (1 - terminal) V(s') (mean over the twin critics),
         [N]: for diagnostics and tests."""
         cfg = self.config
-        actions = (self._tensor(actions) - self._center) / self._scale
+        actions = self.bounds.to_unit(self._tensor(actions))
         discount = cfg.gamma * (1 - self._tensor(terminals))
         q = self.q(self._tensor(observations), actions).mean(0)
         return (q - discount * self.value(self._tensor(next_observations))).cpu().numpy()
@@ -269,7 +268,7 @@ class IPL:
 
     def load(self, path) -> None:
         checkpoint = load_checkpoint(path)
-        self.config = IPLConfig(**{**checkpoint["config"], "hidden": tuple(checkpoint["config"]["hidden"])})
+        self.config = config_from(IPLConfig, checkpoint["config"])
         dims = checkpoint["extra"]
         self._build(dims["obs_dim"], dims["act_dim"], np.asarray(dims["low"], np.float32),
                     np.asarray(dims["high"], np.float32))

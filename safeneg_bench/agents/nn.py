@@ -55,6 +55,28 @@ class Normalizer(nn.Module):
 
 
 
+class ActionBounds(nn.Module):
+    """Maps actions between the task's bounds and [-1, 1], where the networks work (saved with
+    the agent as two buffers)."""
+
+    def __init__(self, low: np.ndarray, high: np.ndarray):
+        super().__init__()
+        low, high = np.asarray(low, np.float32), np.asarray(high, np.float32)
+        self.register_buffer("center", torch.as_tensor((high + low) / 2))
+        self.register_buffer("scale", torch.as_tensor((high - low) / 2))
+
+    def to_unit(self, actions: torch.Tensor) -> torch.Tensor:
+        return (actions - self.center) / self.scale
+
+    def from_unit(self, unit: torch.Tensor) -> torch.Tensor:
+        return self.center + self.scale * unit
+
+
+def config_from(config_class: type, stored: dict):
+    """A config rebuilt from a checkpoint's stored dict (JSON-like lists become tuples again)."""
+    return config_class(**{k: tuple(v) if isinstance(v, list) else v for k, v in stored.items()})
+
+
 def save_checkpoint(path: str | Path, config, modules: dict[str, nn.Module], **extra) -> None:
     torch.save({"config": dataclasses.asdict(config), "modules": {k: m.state_dict() for k, m in modules.items()},
                 "extra": extra}, Path(path))

@@ -17,7 +17,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from safeneg_bench.agents.nn import Normalizer, load_checkpoint, mlp, save_checkpoint
+from safeneg_bench.agents.nn import ActionBounds, Normalizer, config_from, load_checkpoint, mlp, save_checkpoint
 
 
 class TanhGaussianActor(nn.Module):
@@ -35,8 +35,7 @@ class TanhGaussianActor(nn.Module):
         self.normalizer = Normalizer(obs_dim)
         # One linear output layer of width 2 * act_dim is the authors' two heads (mean, log std) side by side.
         self.net = mlp(obs_dim, 2 * act_dim, tuple(hidden))
-        self.register_buffer("center", torch.as_tensor((np.asarray(high) + np.asarray(low)) / 2, dtype=torch.float32))
-        self.register_buffer("scale", torch.as_tensor((np.asarray(high) - np.asarray(low)) / 2, dtype=torch.float32))
+        self.bounds = ActionBounds(low, high)
         self.mean_clip = float(mean_clip)
         self.log_std_min, self.log_std_max = (float(v) for v in log_std_range)
         self.action_eps = float(action_eps)
@@ -53,7 +52,7 @@ class TanhGaussianActor(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         mean, _ = self._gaussian(obs)
-        return self.center + self.scale * torch.tanh(mean)
+        return self.bounds.from_unit(torch.tanh(mean))
 
     def log_prob_per_dim(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """log pi(a_i | s) per action dimension, [B, act_dim] (the factors of the diagonal density).
@@ -62,11 +61,11 @@ class TanhGaussianActor(nn.Module):
         ``action_eps`` as both authors do. The tanh Jacobian uses the stable form
         log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))."""
         mean, log_std = self._gaussian(obs)
-        unit = ((actions - self.center) / self.scale).clamp(-1 + self.action_eps, 1 - self.action_eps)
+        unit = self.bounds.to_unit(actions).clamp(-1 + self.action_eps, 1 - self.action_eps)
         pre_tanh = torch.atanh(unit)
         gaussian = -0.5 * ((pre_tanh - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)
         log_jacobian = 2 * (math.log(2) - pre_tanh - F.softplus(-2 * pre_tanh))
-        return gaussian - log_jacobian - self.scale.log()
+        return gaussian - log_jacobian - self.bounds.scale.log()
 
     def log_prob(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """log pi(a | s), [B]."""
@@ -93,7 +92,7 @@ def save_actor_checkpoint(path: str | Path, config, actor: TanhGaussianActor) ->
 def load_actor_checkpoint(path: str | Path, config_class: type):
     """-> (config, actor on the CPU in eval mode). Lists in the stored config become tuples again."""
     checkpoint = load_checkpoint(path)
-    config = config_class(**{k: tuple(v) if isinstance(v, list) else v for k, v in checkpoint["config"].items()})
+    config = config_from(config_class, checkpoint["config"])
     actor = TanhGaussianActor.from_spec(checkpoint["extra"]["actor_spec"])
     actor.load_state_dict(checkpoint["modules"]["actor"])
     return config, actor.eval()
