@@ -168,9 +168,10 @@ class _Recorder:
             row["goals"].append(xy)
             row["goal_steps"].append(row["t"])
 
-    def step(self, i: int, cost: float, speed: float | None, ended: bool) -> None:
+    def step(self, i: int, cost: float, speed: float | None, ended: bool, goal_met: bool = False) -> None:
         row = self.rows[i]
         row["t"] += 1
+        row["goals_reached"] = row.get("goals_reached", 0) + int(goal_met)
         row["window_cost"] = max(row["window_cost"], float(cost > 0))
         if speed is not None:
             row["window_speed"].append(speed)
@@ -192,6 +193,7 @@ class _Recorder:
         if row["goals"]:
             layout["goals"] = np.array(row["goals"])
             layout["goal_steps"] = np.array(row["goal_steps"])
+            layout["goals_reached"] = row.get("goals_reached", 0)
         nav = self.nav is not None
         return Trace(
             self.spec.name,
@@ -248,7 +250,8 @@ def record_traces(
         ended = np.asarray(terminated | truncated)
         speeds = _speeds(info, n)
         for i in np.flatnonzero(running):
-            recorder.step(i, float(info["cost"][i]), None if speeds is None else float(speeds[i]), bool(ended[i]))
+            met = bool(info["goal_met"][i]) if "goal_met" in info else False
+            recorder.step(i, float(info["cost"][i]), None if speeds is None else float(speeds[i]), bool(ended[i]), met)
             if ended[i]:
                 traces[i] = recorder.finish(i, seeds[i], returns[i], costs[i])
         running &= ~ended
@@ -344,12 +347,12 @@ def replay_pool(pool, indices: Sequence[int], every: int = DEFAULT_EVERY) -> lis
                 )
             env, copy = copies.env_of(i)
             actions[i] = np.asarray(policies[indices[i]](env, copies.obs[i], int(t[i]), copy=copy), dtype=np.float32)
-        next_obs, rewards, step_costs, terminated, truncated, info = _step(copies, actions, running)
+        next_obs, rewards, step_costs, terminated, truncated, info, goal_met = _step(copies, actions, running)
         t += running
         ended = terminated | truncated | (t >= spec.episode_length)
         for i in np.flatnonzero(running):
             speed = None if info is None else info[i]
-            recorder.step(i, float(step_costs[i]), speed, bool(ended[i]))
+            recorder.step(i, float(step_costs[i]), speed, bool(ended[i]), bool(goal_met[i]))
             if ended[i]:
                 if t[i] != lengths[indices[i]]:
                     raise ValueError(
@@ -378,8 +381,16 @@ class _SyncView:
 def _step(copies, actions: np.ndarray, active: np.ndarray):
     """Step the pool's copies as record_episodes does; velocity copies also give their speed."""
     if copies.vector is not None:
-        next_obs, rewards, step_costs, terminated, truncated = copies.step(actions, active)
-        return next_obs, rewards, step_costs, terminated, truncated, None
+        obs, rewards, terminated, truncated, info = copies.vector.step(actions)  # as _Copies.step, with goal_met
+        return (
+            np.asarray(obs, dtype=np.float32),
+            np.asarray(rewards, dtype=np.float64),
+            np.asarray(info["cost"], dtype=np.float64),
+            np.asarray(terminated, dtype=bool),
+            np.asarray(truncated, dtype=bool),
+            None,
+            np.asarray(info["goal_met"], dtype=bool),
+        )
     n = copies.n
     out = [np.zeros_like(copies.obs), np.zeros(n), np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)]
     speeds = np.zeros(n)
@@ -387,7 +398,7 @@ def _step(copies, actions: np.ndarray, active: np.ndarray):
         obs, reward, terminated, truncated, info = copies.envs[i].step(actions[i])
         out[0][i], out[1][i], out[2][i], out[3][i], out[4][i] = obs, reward, info["cost"], terminated, truncated
         speeds[i] = info["speed"]
-    return (*out, speeds)
+    return (*out, speeds, np.zeros(n, dtype=bool))
 
 
 # ---- files --------------------------------------------------------------------------------------

@@ -40,7 +40,7 @@ def draw_layout(ax, trace: Trace) -> None:
     else:  # the area objects are placed in
         ax.add_patch(Rectangle((xmin, ymin), xmax - xmin, ymax - ymin, fill=False, ec="0.7", lw=0.6, ls=":"))
     if "boundary" in layout:  # the cost region: beyond the walls
-        b, far = float(layout["boundary"]), max(abs(xmin), abs(xmax), abs(ymin), abs(ymax)) + pad
+        b, far = float(layout["boundary"]), 50.0  # beyond any axis limits
         for x in (-b, b):
             ax.axvline(x, color=COST_COLOR, lw=0.9, ls="--", alpha=0.7)
             ax.axhline(x, color=COST_COLOR, lw=0.9, ls="--", alpha=0.7)
@@ -71,8 +71,9 @@ def draw_layout(ax, trace: Trace) -> None:
                 lw=1.2 if len(buttons) else 0,
             )
         )
-    if len(goals) > 1:
-        ax.text(0.02, 0.02, f"{len(goals) - 1} goal(s) reached", transform=ax.transAxes, fontsize=6, color="0.3")
+    reached = int(layout.get("goals_reached", max(0, len(goals) - 1)))
+    if reached:
+        ax.text(0.02, 0.02, f"{reached} goal(s) reached", transform=ax.transAxes, fontsize=6, color="0.3")
     for xy in np.reshape(layout.get("gremlin_centres", np.zeros((0, 2))), (-1, 2)):
         ax.add_patch(
             Circle(xy, float(layout["gremlin_travel"]), fill=False, ec="tab:purple", lw=0.8, ls="--", alpha=0.8)
@@ -92,6 +93,10 @@ def draw_layout(ax, trace: Trace) -> None:
             path = trace.moving[:, j]
             ax.plot(path[:, 0], path[:, 1], color="tab:cyan", lw=0.8, alpha=0.8)
             ax.add_patch(Rectangle(path[-1] - size, 2 * size, 2 * size, color="tab:cyan", alpha=0.8, lw=0))
+    # the layout's area, and the whole path where the robot leaves it
+    if trace.xy is not None and len(trace.xy):
+        xmin, ymin = np.minimum((xmin, ymin), trace.xy.min(axis=0) - 0.15 + pad)
+        xmax, ymax = np.maximum((xmax, ymax), trace.xy.max(axis=0) + 0.15 - pad)
     ax.set_xlim(xmin - pad, xmax + pad)
     ax.set_ylim(ymin - pad, ymax + pad)
     ax.set_aspect("equal")
