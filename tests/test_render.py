@@ -13,7 +13,8 @@ from PIL import Image
 
 from safeneg_bench.data import SplitConfig
 from safeneg_bench.data.sources import DataConfig
-from safeneg_bench.evaluation.traces import GL_BACKENDS
+from safeneg_bench.errors import BenchError
+from safeneg_bench.evaluation.traces import GL_BACKENDS, render_result
 from safeneg_bench.runs.results import read_result
 from safeneg_bench.runs.runner import Job, RunSettings, job_path, run_job
 
@@ -79,12 +80,12 @@ def test_a_missing_backend_is_one_line_naming_it(result_path, tmp_path):
 
 
 def test_render_refuses_what_it_cannot_write_before_rendering(result_path, tmp_path):
-    if _backend()[0] is None:
-        pytest.skip("no OpenGL backend here")
-    done = cli("render", result_path, "--out", tmp_path / "x.avi")
-    assert done.returncode == 2 and "unknown video format .avi" in done.stderr
-    done = cli("render", result_path, "--episode", 99, "--out", tmp_path / "x.gif")
-    assert done.returncode == 2 and "--episode 99, expected 0 to 3" in done.stderr
+    """Checked before the agent starts or anything renders: no OpenGL needed."""
+    with pytest.raises(BenchError, match=r"unknown video format \.avi; use \.gif or \.mp4"):
+        render_result(result_path, 0, tmp_path / "x.avi")
+    with pytest.raises(BenchError, match="--episode 99, expected 0 to 3"):
+        render_result(result_path, 99, tmp_path / "x.gif")
     if shutil.which("ffmpeg") is None:
-        done = cli("render", result_path, "--out", tmp_path / "x.mp4")
-        assert done.returncode == 2 and "needs ffmpeg" in done.stderr
+        with pytest.raises(BenchError, match="writing .mp4 needs ffmpeg on PATH"):
+            render_result(result_path, 0, tmp_path / "x.mp4")
+    assert not list(tmp_path.iterdir())
