@@ -14,7 +14,7 @@ from PIL import Image
 from safeneg_bench.data import SplitConfig
 from safeneg_bench.data.sources import DataConfig
 from safeneg_bench.errors import BenchError
-from safeneg_bench.evaluation.traces import GL_BACKENDS, render_result
+from safeneg_bench.evaluation.traces import GL_BACKENDS, prepare_gl, render_result
 from safeneg_bench.runs.results import read_result
 from safeneg_bench.runs.runner import Job, RunSettings, job_path, run_job
 
@@ -89,3 +89,14 @@ def test_render_refuses_what_it_cannot_write_before_rendering(result_path, tmp_p
         with pytest.raises(BenchError, match="writing .mp4 needs ffmpeg on PATH"):
             render_result(result_path, 0, tmp_path / "x.mp4")
     assert not list(tmp_path.iterdir())
+
+
+def test_no_backend_at_all_is_one_line_naming_both(monkeypatch):
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    monkeypatch.setattr(ctypes.util, "find_library", lambda name: None)
+    with pytest.raises(BenchError) as raised:
+        prepare_gl()
+    message = str(raised.value)
+    assert "\n" not in message and "neither EGL (libEGL) nor OSMesa (libOSMesa)" in message
+    assert GL_BACKENDS["egl"][1] in message and GL_BACKENDS["osmesa"][1] in message
+    assert "MUJOCO_GL" not in os.environ  # nothing chosen
