@@ -78,7 +78,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from safeneg_bench.agents.nn import Normalizer, load_checkpoint, mlp, progress_bar, save_checkpoint, seed_everything
+from safeneg_bench.agents.nn import (ActionBounds, Normalizer, config_from, load_checkpoint, mlp, save_checkpoint,
+                                     seed_everything, training_steps)
 from safeneg_bench.agents.preference import (SegmentBatch, bradley_terry_loss, masked_mean, masked_segment_sum,
                                              polyak_update, sample_preference_pairs)
 from safeneg_bench.agents.protocol import Budget
@@ -337,8 +338,7 @@ class NOPE:
         self.field = VectorField(obs_dim, act_dim, tuple(cfg.flow_hidden))
         self.q = QNetwork(obs_dim, act_dim, tuple(cfg.q_hidden))
         self.value = ValueNetwork(obs_dim, tuple(cfg.q_hidden))
-        self._center = torch.as_tensor((high + low) / 2, dtype=torch.float32)
-        self._scale = torch.as_tensor((high - low) / 2, dtype=torch.float32)
+        self.bounds = ActionBounds(low, high)
         self._dims = dict(obs_dim=obs_dim, act_dim=act_dim, low=low.tolist(), high=high.tolist(), salt=int(salt))
 
     def _modules(self) -> dict[str, nn.Module]:
@@ -348,10 +348,10 @@ class NOPE:
         self.device = device
         for module in self._modules().values():
             module.to(device)
-        self._center, self._scale = self._center.to(device), self._scale.to(device)
+        self.bounds.to(device)
 
     def _normalize_actions(self, batch: SegmentBatch) -> torch.Tensor:
-        return (batch.actions - self._center) / self._scale
+        return self.bounds.to_unit(batch.actions)
 
     # Training ------------------------------------------------------------------------------
 
@@ -499,17 +499,16 @@ class NOPE:
         return entry
 
     def fit(self, data: AgentData, budget: Budget, seed: int, *, device: str = "cpu",
-            progress: bool = False) -> list[dict]:
+            progress: bool = False, on_checkpoint=None) -> list[dict]:
         self._prepare(data, seed, budget.updates, device)
         total = budget.updates
         points = set(np.linspace(0, total - 1, min(total, self.config.log_points)).round().astype(int).tolist())
         log: list[dict] = []
-        with progress_bar(total, f"{self.name} fit", progress) as bar:
-            for step in range(total):
-                self._update(step)
-                if step in points:
-                    log.append(self._log_entry(step))
-                bar.update()
+        for update in training_steps(budget, f"{self.name} fit", progress, on_checkpoint):
+            step = update - 1  # 0-based: the warm-up and the log points count from 0
+            self._update(step)
+            if step in points:
+                log.append(self._log_entry(step))
         self._finish()
         return log
 
@@ -536,7 +535,7 @@ class NOPE:
         if k > 1:
             best = _in_blocks(self.q, obs_k, x).reshape(n, k).argmax(-1)
             x = x.reshape(n, k, act_dim)[torch.arange(n, device=self.device), best]
-        action = self._center + self._scale * x
+        action = self.bounds.from_unit(x)
         return action.cpu().numpy().astype(np.float32)
 
     @torch.no_grad()
@@ -545,7 +544,7 @@ class NOPE:
         # torch.tensor copies: the inputs may be read-only views.
         obs = torch.tensor(np.ascontiguousarray(observations, dtype=np.float32), device=self.device)
         act = torch.tensor(np.ascontiguousarray(actions, dtype=np.float32), device=self.device)
-        return self.q(obs, (act - self._center) / self._scale).cpu().numpy()
+        return self.q(obs, self.bounds.to_unit(act)).cpu().numpy()
 
     def save(self, path) -> None:
         save_checkpoint(path, self.config, self._modules(), **self._dims)
@@ -554,9 +553,7 @@ class NOPE:
         checkpoint = load_checkpoint(path)
         config = checkpoint["config"]
         known = {f.name for f in dataclasses.fields(self.config_class)}
-        self.config = self.config_class(**{**{k: v for k, v in config.items() if k in known},
-                                           "flow_hidden": tuple(config["flow_hidden"]),
-                                           "q_hidden": tuple(config["q_hidden"])})
+        self.config = config_from(self.config_class, {k: v for k, v in config.items() if k in known})
         dims = checkpoint["extra"]
         self._build(dims["obs_dim"], dims["act_dim"], np.asarray(dims["low"], np.float32),
                     np.asarray(dims["high"], np.float32), salt=dims.get("salt", 0))

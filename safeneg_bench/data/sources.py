@@ -314,7 +314,7 @@ DEFAULT_POOLS: dict[str, tuple[str, int]] = {
     "point-circle2": ("scripted", 800),
     "ant-velocity": ("zoo", 1500),
     "swimmer-velocity": ("zoo", 1000),
-    "walker2d-velocity": ("zoo", 1000),
+    "walker2d-velocity": ("zoo", 1400),  # about 22% preferred on the v4 task: 250 for the default D_U need 1,150
 }
 
 
