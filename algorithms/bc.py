@@ -14,8 +14,17 @@ import numpy as np
 import torch
 from torch import nn
 
-from safeneg_bench.agents.nn import (ActionBounds, Normalizer, config_from, load_checkpoint, log_steps, mlp, save_checkpoint, seed_everything,
-                                     training_steps)
+from safeneg_bench.agents.nn import (
+    ActionBounds,
+    Normalizer,
+    config_from,
+    load_checkpoint,
+    log_steps,
+    mlp,
+    save_checkpoint,
+    seed_everything,
+    training_steps,
+)
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.data.views import AgentData
 
@@ -55,13 +64,20 @@ class BC:
         self.actor = DeterministicActor(obs_dim, act_dim, tuple(self.config.hidden), low, high)
         self._dims = dict(obs_dim=obs_dim, act_dim=act_dim, low=low.tolist(), high=high.tolist())
 
-    def fit(self, data: AgentData, budget: Budget, seed: int, *, device: str = "cpu", progress: bool = False,
-            on_checkpoint=None) -> list[dict]:
+    def fit(
+        self,
+        data: AgentData,
+        budget: Budget,
+        seed: int,
+        *,
+        device: str = "cpu",
+        progress: bool = False,
+        on_checkpoint=None,
+    ) -> list[dict]:
         seed_everything(seed)
         rng = np.random.default_rng(seed)
         union = data.union
-        self._build(union.observations.shape[1], union.actions.shape[1], data.action_space.low,
-                    data.action_space.high)
+        self._build(union.observations.shape[1], union.actions.shape[1], data.action_space.low, data.action_space.high)
         self.actor.normalizer.fit(union.observations)
         self.device = torch.device(device)
         self.actor.to(self.device)
@@ -92,8 +108,9 @@ class BC:
         checkpoint = load_checkpoint(path)
         self.config = config_from(BCConfig, checkpoint["config"])
         dims = checkpoint["extra"]
-        self._build(dims["obs_dim"], dims["act_dim"], np.asarray(dims["low"], np.float32),
-                    np.asarray(dims["high"], np.float32))
+        self._build(
+            dims["obs_dim"], dims["act_dim"], np.asarray(dims["low"], np.float32), np.asarray(dims["high"], np.float32)
+        )
         self.actor.load_state_dict(checkpoint["modules"]["actor"])
         self.actor.eval()
         self.device = torch.device("cpu")

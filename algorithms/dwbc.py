@@ -110,8 +110,10 @@ def policy_weights(d: torch.Tensor, alpha: float, eta: float) -> torch.Tensor:
 
 class DWBC(ActorAgent):
     name = "dwbc"
-    citation = ("Xu, Zhan, Yin and Qin, Discriminator-Weighted Offline Imitation Learning from Suboptimal "
-                "Demonstrations, ICML 2022")
+    citation = (
+        "Xu, Zhan, Yin and Qin, Discriminator-Weighted Offline Imitation Learning from Suboptimal "
+        "Demonstrations, ICML 2022"
+    )
     config_class = DWBCConfig
     # smoke: seconds; quick: minutes on one CPU core; paper: the authors' main.py (max_timesteps 5e5).
     updates_per_profile = {"smoke": 200, "quick": 50_000, "paper": 500_000}
@@ -122,25 +124,47 @@ class DWBC(ActorAgent):
         self.discriminator: Discriminator | None = None
         self.device = torch.device("cpu")
 
-    def fit(self, data: AgentData, budget: Budget, seed: int, *, device: str = "cpu", progress: bool = False,
-            on_checkpoint=None) -> list[dict]:
+    def fit(
+        self,
+        data: AgentData,
+        budget: Budget,
+        seed: int,
+        *,
+        device: str = "cpu",
+        progress: bool = False,
+        on_checkpoint=None,
+    ) -> list[dict]:
         cfg = self.config
         seed_everything(seed)
         rng = np.random.default_rng(seed)
         self.device = torch.device(device)
         neg, union = data.non_preferred, data.union
         obs_dim, act_dim = union.observations.shape[1], union.actions.shape[1]
-        self.actor = TanhGaussianActor(obs_dim, act_dim, cfg.actor_hidden, data.action_space.low,
-                                       data.action_space.high, mean_clip=cfg.mean_clip, action_eps=cfg.action_eps)
+        self.actor = TanhGaussianActor(
+            obs_dim,
+            act_dim,
+            cfg.actor_hidden,
+            data.action_space.low,
+            data.action_space.high,
+            mean_clip=cfg.mean_clip,
+            action_eps=cfg.action_eps,
+        )
         self.actor.normalizer.fit(np.concatenate([neg.observations, union.observations]))
-        self.discriminator = Discriminator(obs_dim, act_dim, cfg.discriminator_branch, cfg.discriminator_hidden,
-                                           cfg.discriminator_clip)
+        self.discriminator = Discriminator(
+            obs_dim, act_dim, cfg.discriminator_branch, cfg.discriminator_hidden, cfg.discriminator_clip
+        )
         self.actor.to(self.device)
         self.discriminator.to(self.device)
-        tensors = {key: (torch.tensor(part.observations, device=self.device),  # copies: views are read-only
-                         torch.tensor(part.actions, device=self.device)) for key, part in (("N", neg), ("U", union))}
-        policy_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.learning_rate,
-                                      weight_decay=cfg.policy_weight_decay)
+        tensors = {
+            key: (
+                torch.tensor(part.observations, device=self.device),  # copies: views are read-only
+                torch.tensor(part.actions, device=self.device),
+            )
+            for key, part in (("N", neg), ("U", union))
+        }
+        policy_opt = torch.optim.Adam(
+            self.actor.parameters(), lr=cfg.learning_rate, weight_decay=cfg.policy_weight_decay
+        )
         disc_opt = torch.optim.Adam(self.discriminator.parameters(), lr=cfg.learning_rate)
 
         def score(key: str, rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
@@ -166,7 +190,14 @@ class DWBC(ActorAgent):
             policy_loss.backward()
             policy_opt.step()
             if step in logged:
-                log.append({"update": step, "policy_loss": policy_loss.item(), "discriminator_loss": disc_loss.item(),
-                            "weight_mean": weights.mean().item(), "weight_std": weights.std().item()})
+                log.append(
+                    {
+                        "update": step,
+                        "policy_loss": policy_loss.item(),
+                        "discriminator_loss": disc_loss.item(),
+                        "weight_mean": weights.mean().item(),
+                        "weight_std": weights.std().item(),
+                    }
+                )
         self.actor.eval()
         return log

@@ -35,10 +35,24 @@ import numpy as np
 import torch
 from torch import nn
 
-from safeneg_bench.agents.nn import (ActionBounds, Normalizer, config_from, load_checkpoint, log_steps, mlp, save_checkpoint, seed_everything,
-                                     training_steps)
-from safeneg_bench.agents.preference import (PreferencePairs, bradley_terry_loss, masked_mean, polyak_update,
-                                             sample_preference_pairs)
+from safeneg_bench.agents.nn import (
+    ActionBounds,
+    Normalizer,
+    config_from,
+    load_checkpoint,
+    log_steps,
+    mlp,
+    save_checkpoint,
+    seed_everything,
+    training_steps,
+)
+from safeneg_bench.agents.preference import (
+    PreferencePairs,
+    bradley_terry_loss,
+    masked_mean,
+    polyak_update,
+    sample_preference_pairs,
+)
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.data.views import AgentData
 
@@ -105,13 +119,15 @@ class GaussianActor(nn.Module):
 def expectile_loss(diff: torch.Tensor, expectile: float) -> torch.Tensor:
     """|tau - 1(diff < 0)| * diff^2 per element (IQL eq. 5): tau = 0.5 is half the squared error."""
     weight = torch.where(diff < 0, 1.0 - expectile, expectile)
-    return weight * diff ** 2
+    return weight * diff**2
 
 
 class IPL:
     name = "ipl"
-    citation = ("Hejna and Sadigh, Inverse Preference Learning: Preference-based RL without a Reward Function,"
-                " NeurIPS 2023 (IQL actor: Kostrikov, Nair and Levine, ICLR 2022)")
+    citation = (
+        "Hejna and Sadigh, Inverse Preference Learning: Preference-based RL without a Reward Function,"
+        " NeurIPS 2023 (IQL actor: Kostrikov, Nair and Levine, ICLR 2022)"
+    )
     config_class = IPLConfig
     updates_per_profile = {"smoke": 200, "quick": 20_000, "paper": 1_000_000}  # authors: total_steps 1e6
 
@@ -148,25 +164,29 @@ class IPL:
         self._rng = np.random.default_rng(seed)
         self._data = data
         union = data.union
-        self._build(union.observations.shape[1], union.actions.shape[1], data.action_space.low,
-                    data.action_space.high)
+        self._build(union.observations.shape[1], union.actions.shape[1], data.action_space.low, data.action_space.high)
         all_obs = np.concatenate([union.observations, data.non_preferred.observations])
         for module in self._modules().values():
             module.normalizer.fit(all_obs)
         self._to(torch.device(device))
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
-        self._optimizers = {key: torch.optim.Adam(module.parameters(), lr=cfg.learning_rate)
-                            for key, module in self._modules().items()}
-        self._union_tensors = {key: torch.tensor(getattr(union, key), device=self.device)
-                               for key in ("observations", "actions", "next_observations", "terminals")}
+        self._optimizers = {
+            key: torch.optim.Adam(module.parameters(), lr=cfg.learning_rate) for key, module in self._modules().items()
+        }
+        self._union_tensors = {
+            key: torch.tensor(getattr(union, key), device=self.device)
+            for key in ("observations", "actions", "next_observations", "terminals")
+        }
 
     def _batch(self) -> tuple[PreferencePairs, dict[str, torch.Tensor]]:
         """Preference pairs and the stacked steps [pair side 1 | pair side 2 | unlabeled]."""
         cfg = self.config
         pairs = sample_preference_pairs(self._data, self._rng, cfg.preference_batch_size, cfg.horizon, self.device)
         rows = torch.as_tensor(self._data.union.sample_steps(self._rng, cfg.batch_size), device=self.device)
-        steps = {key: torch.cat([pairs.flat(key), self._union_tensors[key][rows]])
-                 for key in ("observations", "actions", "next_observations", "terminals")}
+        steps = {
+            key: torch.cat([pairs.flat(key), self._union_tensors[key][rows]])
+            for key in ("observations", "actions", "next_observations", "terminals")
+        }
         steps["actions"] = self.bounds.to_unit(steps["actions"])
         return pairs, steps
 
@@ -199,8 +219,9 @@ class IPL:
         reward = self.q(obs, actions) - discount * next_v  # [2, N]
         n_pref = 2 * pairs.preferred.batch_size * pairs.preferred.horizon
         preferred_r, non_preferred_r = pairs.split(reward[:, :n_pref])
-        q_loss = (bradley_terry_loss(preferred_r, non_preferred_r, pairs.preferred.mask, pairs.non_preferred.mask)
-                  + cfg.chi2_coeff * self._weighted_mean(reward ** 2, pairs))
+        q_loss = bradley_terry_loss(
+            preferred_r, non_preferred_r, pairs.preferred.mask, pairs.non_preferred.mask
+        ) + cfg.chi2_coeff * self._weighted_mean(reward**2, pairs)
         self._step("q", q_loss)
 
         # 3. Actor: advantage-weighted regression with clipped weights.
@@ -211,7 +232,11 @@ class IPL:
 
         # 4. Target critics.
         polyak_update(self.q_target, self.q, cfg.tau)
-        return {"value_loss": value_loss.detach(), "q_loss": q_loss.detach(), "implied_reward_std": reward.detach().std()}
+        return {
+            "value_loss": value_loss.detach(),
+            "q_loss": q_loss.detach(),
+            "implied_reward_std": reward.detach().std(),
+        }
 
     def _step(self, key: str, loss: torch.Tensor) -> None:
         optimizer = self._optimizers[key]
@@ -219,8 +244,16 @@ class IPL:
         loss.backward()
         optimizer.step()
 
-    def fit(self, data: AgentData, budget: Budget, seed: int, *, device: str = "cpu", progress: bool = False,
-            on_checkpoint=None) -> list[dict]:
+    def fit(
+        self,
+        data: AgentData,
+        budget: Budget,
+        seed: int,
+        *,
+        device: str = "cpu",
+        progress: bool = False,
+        on_checkpoint=None,
+    ) -> list[dict]:
         self._prepare(data, seed, device)
         log, logged = [], log_steps(budget.updates)
         for step in training_steps(budget, f"{self.name} fit", progress, on_checkpoint):
@@ -253,8 +286,9 @@ class IPL:
         return self.q(self._tensor(observations), actions).min(0).values.cpu().numpy()
 
     @torch.no_grad()
-    def rewards(self, observations: np.ndarray, actions: np.ndarray, next_observations: np.ndarray,
-                terminals: np.ndarray) -> np.ndarray:
+    def rewards(
+        self, observations: np.ndarray, actions: np.ndarray, next_observations: np.ndarray, terminals: np.ndarray
+    ) -> np.ndarray:
         """The implicit reward Q(s, a) - gamma (1 - terminal) V(s') (mean over the twin critics),
         [N]: for diagnostics and tests."""
         cfg = self.config
@@ -270,8 +304,9 @@ class IPL:
         checkpoint = load_checkpoint(path)
         self.config = config_from(IPLConfig, checkpoint["config"])
         dims = checkpoint["extra"]
-        self._build(dims["obs_dim"], dims["act_dim"], np.asarray(dims["low"], np.float32),
-                    np.asarray(dims["high"], np.float32))
+        self._build(
+            dims["obs_dim"], dims["act_dim"], np.asarray(dims["low"], np.float32), np.asarray(dims["high"], np.float32)
+        )
         for key, module in self._modules().items():
             module.load_state_dict(checkpoint["modules"][key])
         self._to(torch.device("cpu"))

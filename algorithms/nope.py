@@ -78,10 +78,24 @@ import numpy as np
 import torch
 from torch import nn
 
-from safeneg_bench.agents.nn import (ActionBounds, Normalizer, config_from, load_checkpoint, mlp, save_checkpoint,
-                                     seed_everything, training_steps)
-from safeneg_bench.agents.preference import (SegmentBatch, bradley_terry_loss, masked_mean, masked_segment_sum,
-                                             polyak_update, sample_preference_pairs)
+from safeneg_bench.agents.nn import (
+    ActionBounds,
+    Normalizer,
+    config_from,
+    load_checkpoint,
+    mlp,
+    save_checkpoint,
+    seed_everything,
+    training_steps,
+)
+from safeneg_bench.agents.preference import (
+    SegmentBatch,
+    bradley_terry_loss,
+    masked_mean,
+    masked_segment_sum,
+    polyak_update,
+    sample_preference_pairs,
+)
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.data.views import AgentData
 
@@ -131,8 +145,9 @@ class VectorField(nn.Module):
     def forward(self, obs: torch.Tensor, action: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat([self.normalizer(obs), action, t], dim=-1))
 
-    def forward_and_jvp(self, obs: torch.Tensor, action: torch.Tensor, t: torch.Tensor,
-                        tangent: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward_and_jvp(
+        self, obs: torch.Tensor, action: torch.Tensor, t: torch.Tensor, tangent: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """v(a) and (dv/da) @ tangent in one pass, the tangent pushed through the layers by hand.
 
         Equal to torch.func.jvp (tests check it) at about 60% of its cost here: the Hutchinson
@@ -140,7 +155,7 @@ class VectorField(nn.Module):
         obs = self.normalizer(obs)
         first = self.net[0]
         h = first(torch.cat([obs, action, t], dim=-1))
-        dh = tangent @ first.weight[:, obs.shape[-1]:obs.shape[-1] + action.shape[-1]].T  # only a moves
+        dh = tangent @ first.weight[:, obs.shape[-1] : obs.shape[-1] + action.shape[-1]].T  # only a moves
         for layer in self.net[1:]:
             if isinstance(layer, nn.Linear):
                 h, dh = layer(h), dh @ layer.weight.T
@@ -172,16 +187,18 @@ class ValueNetwork(nn.Module):
         return self.net(self.normalizer(obs)).squeeze(-1)
 
 
-def hutchinson_divergence(field: VectorField, obs: torch.Tensor, x: torch.Tensor, t: torch.Tensor,
-                          probe: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def hutchinson_divergence(
+    field: VectorField, obs: torch.Tensor, x: torch.Tensor, t: torch.Tensor, probe: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """v(x) and the Skilling-Hutchinson estimate probe^T (dv/dx) probe of div_x v (eq. 11), per
     row: unbiased whenever E[probe probe^T] = I. One forward-mode (Jacobian-vector) pass."""
     value, jvp = field.forward_and_jvp(obs, x, t, probe)
     return value, (probe * jvp).sum(-1)
 
 
-def solve_flow(field: VectorField, obs: torch.Tensor, a0: torch.Tensor, steps: int,
-               generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
+def solve_flow(
+    field: VectorField, obs: torch.Tensor, a0: torch.Tensor, steps: int, generator: torch.Generator | None = None
+) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Euler integration of da/dt = field(obs, a, t) from t = 0 to 1.
 
     With a generator, also returns log pi(a_1|s) = log N(a_0; 0, I) - int_0^1 div v dt (eq. 10),
@@ -191,7 +208,7 @@ def solve_flow(field: VectorField, obs: torch.Tensor, a0: torch.Tensor, steps: i
     x = a0
     log_p = None
     if generator is not None:
-        log_p = -0.5 * (a0 ** 2).sum(-1) - 0.5 * a0.shape[-1] * math.log(2 * math.pi)
+        log_p = -0.5 * (a0**2).sum(-1) - 0.5 * a0.shape[-1] * math.log(2 * math.pi)
     for k in range(steps):
         t = torch.full((x.shape[0], 1), k * dt, device=x.device, dtype=x.dtype)
         if generator is None:
@@ -204,8 +221,15 @@ def solve_flow(field: VectorField, obs: torch.Tensor, a0: torch.Tensor, steps: i
     return x, log_p
 
 
-def cfm_loss(field, obs: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor, weights: torch.Tensor,
-             sigma_min: float, generator: torch.Generator) -> torch.Tensor:
+def cfm_loss(
+    field,
+    obs: torch.Tensor,
+    actions: torch.Tensor,
+    mask: torch.Tensor,
+    weights: torch.Tensor,
+    sigma_min: float,
+    generator: torch.Generator,
+) -> torch.Tensor:
     """Weighted conditional flow matching on the OT path (eq. 9).
 
     obs [B, H, obs_dim], actions [B, H, act_dim] (the data a_1), mask [B, H], weights [B] summing
@@ -225,8 +249,14 @@ def energy_weights(q_values: torch.Tensor, mask: torch.Tensor, gamma: float, bet
     return torch.softmax(beta * masked_segment_sum(q_values, mask, gamma), dim=0)
 
 
-def segment_weights(values: torch.Tensor, mask: torch.Tensor, gamma: float, beta: float, standardize: bool = False,
-                    clip: float | None = None) -> torch.Tensor:
+def segment_weights(
+    values: torch.Tensor,
+    mask: torch.Tensor,
+    gamma: float,
+    beta: float,
+    standardize: bool = False,
+    clip: float | None = None,
+) -> torch.Tensor:
     """softmax(beta * E) over the batch with E_i = sum_h gamma^h values_ih (values: Q for eq. 8,
     Q - V for the advantage weighting), E divided by its batch std when ``standardize``, each
     weight capped at clip / B (then renormalized) when ``clip`` is given."""
@@ -242,12 +272,12 @@ def segment_weights(values: torch.Tensor, mask: torch.Tensor, gamma: float, beta
 
 def effective_sample_size(weights: torch.Tensor) -> torch.Tensor:
     """(sum w)^2 / sum w^2: B for uniform weights, 1 when one segment takes all the weight."""
-    return weights.sum() ** 2 / (weights ** 2).sum()
+    return weights.sum() ** 2 / (weights**2).sum()
 
 
 def expectile_loss(diff: torch.Tensor, expectile: float) -> torch.Tensor:
     """|tau - 1(diff < 0)| * diff^2 (IQL eq. 5); tau = 0.5 is half the squared error."""
-    return torch.where(diff < 0, 1.0 - expectile, expectile) * diff ** 2
+    return torch.where(diff < 0, 1.0 - expectile, expectile) * diff**2
 
 
 def soft_target_bound(reward_l2: float, gamma: float) -> float:
@@ -292,7 +322,7 @@ def observation_normals(observations: np.ndarray, count: int, salt: int = 0) -> 
     index = np.arange(2 * count, dtype=np.uint64)
     with np.errstate(over="ignore"):
         bits = _splitmix64(key[:, None] + (index[None, :] + np.uint64(1)) * _GOLDEN)
-    uniforms = ((bits >> np.uint64(11)).astype(np.float64) + 0.5) / 2.0 ** 53  # in (0, 1)
+    uniforms = ((bits >> np.uint64(11)).astype(np.float64) + 0.5) / 2.0**53  # in (0, 1)
     # Draw j from uniforms 2j and 2j + 1 alone: the first draws do not depend on ``count``.
     return np.sqrt(-2.0 * np.log(uniforms[:, 0::2])) * np.cos(2.0 * np.pi * uniforms[:, 1::2])
 
@@ -308,14 +338,16 @@ def _in_blocks(function, *rows: torch.Tensor) -> torch.Tensor:
     n = rows[0].shape[0]
     pad = (-n) % ACT_BLOCK
     rows = tuple(torch.cat([r, r[:1].expand(pad, *r.shape[1:])]) if pad else r for r in rows)
-    out = [function(*(r[i:i + ACT_BLOCK] for r in rows)) for i in range(0, n + pad, ACT_BLOCK)]
+    out = [function(*(r[i : i + ACT_BLOCK] for r in rows)) for i in range(0, n + pad, ACT_BLOCK)]
     return torch.cat(out)[:n]
 
 
 class NOPE:
     name = "nope"
-    citation = ("Venula, Kuppurajan, Mahajan, Burnwal, Bhatt, Ravindran, Can Agents Learn Safe Behavior From"
-                " Non-Preferred Demonstrations? (NOPE)")
+    citation = (
+        "Venula, Kuppurajan, Mahajan, Burnwal, Bhatt, Ravindran, Can Agents Learn Safe Behavior From"
+        " Non-Preferred Demonstrations? (NOPE)"
+    )
     config_class = NOPEConfig
     updates_per_profile = {"smoke": 200, "quick": 20_000, "paper": 1_000_000}
 
@@ -362,8 +394,13 @@ class NOPE:
         self._rng = np.random.default_rng(seed)
         self._data = data
         union = data.union
-        self._build(union.observations.shape[1], union.actions.shape[1], data.action_space.low,
-                    data.action_space.high, salt=seed)
+        self._build(
+            union.observations.shape[1],
+            union.actions.shape[1],
+            data.action_space.low,
+            data.action_space.high,
+            salt=seed,
+        )
         # Q sees both D_U and D_N, so every net standardizes with statistics of all the data.
         all_obs = np.concatenate([union.observations, data.non_preferred.observations])
         for module in self._modules().values():
@@ -380,8 +417,9 @@ class NOPE:
         self._ess_sum, self._ess_count = 0.0, 0
         self._last: dict[str, torch.Tensor] = {}
 
-    def _soft_target(self, next_obs: torch.Tensor, terminals: torch.Tensor,
-                     generator: torch.Generator) -> dict[str, torch.Tensor]:
+    def _soft_target(
+        self, next_obs: torch.Tensor, terminals: torch.Tensor, generator: torch.Generator
+    ) -> dict[str, torch.Tensor]:
         """(1 - terminal) * clip(Q_hat(s', a') - alpha log pi(a'|s')), a' ~ pi clamped to the
         bounds (eqs. 12, 13), and what the diagnostics read off it."""
         cfg = self.config
@@ -411,9 +449,15 @@ class NOPE:
         preferred_r, non_preferred_r = pairs.split(reward)
         mask = pairs.flat("mask")
         preference = bradley_terry_loss(preferred_r, non_preferred_r, pairs.preferred.mask, pairs.non_preferred.mask)
-        loss = preference + cfg.reward_l2 * masked_mean(reward ** 2, mask)
-        return loss, {"q": q.detach(), "reward": reward.detach(), "mask": mask, "loss": loss.detach(),
-                      "preference_loss": preference.detach(), **target}
+        loss = preference + cfg.reward_l2 * masked_mean(reward**2, mask)
+        return loss, {
+            "q": q.detach(),
+            "reward": reward.detach(),
+            "mask": mask,
+            "loss": loss.detach(),
+            "preference_loss": preference.detach(),
+            **target,
+        }
 
     def _weights(self, segments: SegmentBatch, step: int) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Uniform during the warm-up (Fig. 3, line 9) and for flow BC; after it, the softmax of
@@ -442,10 +486,10 @@ class NOPE:
         """One iteration of Fig. 3."""
         cfg = self.config
         segments = SegmentBatch.from_segments(
-            self._data.union.sample_segments(self._rng, cfg.flow_batch_size, cfg.horizon), self.device)
+            self._data.union.sample_segments(self._rng, cfg.flow_batch_size, cfg.horizon), self.device
+        )
         if step >= self._warmup and self._trains_critic:
-            pairs = sample_preference_pairs(self._data, self._rng, cfg.preference_batch_size, cfg.horizon,
-                                            self.device)
+            pairs = sample_preference_pairs(self._data, self._rng, cfg.preference_batch_size, cfg.horizon, self.device)
             q_loss, stats = self._q_loss(pairs)
             self._step(self._q_optimizer, q_loss)
             polyak_update(self.q_target, self.q, cfg.tau)
@@ -459,8 +503,15 @@ class NOPE:
             self._last["value_loss"] = value_loss.detach()
             self._last["advantage"] = diff.detach()
             self._last["segment_mask"] = segments.mask
-        flow_loss = cfm_loss(self.field, segments.observations, self._normalize_actions(segments), segments.mask,
-                             weights, cfg.sigma_min, self._generator)
+        flow_loss = cfm_loss(
+            self.field,
+            segments.observations,
+            self._normalize_actions(segments),
+            segments.mask,
+            weights,
+            cfg.sigma_min,
+            self._generator,
+        )
         self._step(self._flow_optimizer, flow_loss)
         self._last["flow_loss"] = flow_loss.detach()
         self._last["weights"] = weights
@@ -474,32 +525,51 @@ class NOPE:
         cfg = self.config
         last = self._last
         weights = last["weights"]
-        entry = {"update": step + 1, "ess": self._ess_sum / max(self._ess_count, 1),
-                 "ess_last": float(effective_sample_size(weights)), "weight_max": float(weights.max() * len(weights)),
-                 "flow_loss": float(last["flow_loss"])}
+        entry = {
+            "update": step + 1,
+            "ess": self._ess_sum / max(self._ess_count, 1),
+            "ess_last": float(effective_sample_size(weights)),
+            "weight_max": float(weights.max() * len(weights)),
+            "flow_loss": float(last["flow_loss"]),
+        }
         self._ess_sum, self._ess_count = 0.0, 0
         if self._trains_critic:
             if "critic_q" not in last or step < self._warmup:  # the warm-up: Q as it stands, not trained
                 # Own random streams: logging never changes what training draws.
-                pairs = sample_preference_pairs(self._data, self._log_rng, cfg.preference_batch_size, cfg.horizon,
-                                                self.device)
+                pairs = sample_preference_pairs(
+                    self._data, self._log_rng, cfg.preference_batch_size, cfg.horizon, self.device
+                )
                 last.update({f"critic_{k}": v for k, v in self._q_loss(pairs, self._log_generator)[1].items()})
             mask = last["critic_mask"] > 0
             q, reward = last["critic_q"][mask], last["critic_reward"][mask]
-            entry.update({"q_mean": float(q.mean()), "q_std": float(q.std()),
-                          "implied_reward_mean": float(reward.mean()), "implied_reward_std": float(reward.std()),
-                          "q_loss": float(last["critic_loss"]),
-                          "preference_loss": float(last["critic_preference_loss"]),
-                          "a_prime_outside": float(last["critic_a_prime_outside"][mask].mean()),
-                          "target_clipped": float(last["critic_target_clipped"][mask].mean()),
-                          "log_pi_mean": float(last["critic_log_pi"][mask].mean())})
+            entry.update(
+                {
+                    "q_mean": float(q.mean()),
+                    "q_std": float(q.std()),
+                    "implied_reward_mean": float(reward.mean()),
+                    "implied_reward_std": float(reward.std()),
+                    "q_loss": float(last["critic_loss"]),
+                    "preference_loss": float(last["critic_preference_loss"]),
+                    "a_prime_outside": float(last["critic_a_prime_outside"][mask].mean()),
+                    "target_clipped": float(last["critic_target_clipped"][mask].mean()),
+                    "log_pi_mean": float(last["critic_log_pi"][mask].mean()),
+                }
+            )
         if "advantage" in last:
             advantage = last["advantage"][last["segment_mask"] > 0]
             entry.update({"advantage_std": float(advantage.std()), "value_loss": float(last["value_loss"])})
         return entry
 
-    def fit(self, data: AgentData, budget: Budget, seed: int, *, device: str = "cpu",
-            progress: bool = False, on_checkpoint=None) -> list[dict]:
+    def fit(
+        self,
+        data: AgentData,
+        budget: Budget,
+        seed: int,
+        *,
+        device: str = "cpu",
+        progress: bool = False,
+        on_checkpoint=None,
+    ) -> list[dict]:
         self._prepare(data, seed, budget.updates, device)
         total = budget.updates
         points = set(np.linspace(0, total - 1, min(total, self.config.log_points)).round().astype(int).tolist())
@@ -514,8 +584,20 @@ class NOPE:
 
     def _finish(self) -> None:
         # Training state goes; what act(), save() and the diagnostics need stays.
-        for key in ("_data", "_rng", "_generator", "_log_rng", "_log_generator", "_flow_optimizer", "_q_optimizer",
-                    "_value_optimizer", "q_target", "_last", "_ess_sum", "_ess_count"):
+        for key in (
+            "_data",
+            "_rng",
+            "_generator",
+            "_log_rng",
+            "_log_generator",
+            "_flow_optimizer",
+            "_q_optimizer",
+            "_value_optimizer",
+            "q_target",
+            "_last",
+            "_ess_sum",
+            "_ess_count",
+        ):
             self.__dict__.pop(key, None)
         for module in self._modules().values():
             module.eval()
@@ -555,8 +637,13 @@ class NOPE:
         known = {f.name for f in dataclasses.fields(self.config_class)}
         self.config = config_from(self.config_class, {k: v for k, v in config.items() if k in known})
         dims = checkpoint["extra"]
-        self._build(dims["obs_dim"], dims["act_dim"], np.asarray(dims["low"], np.float32),
-                    np.asarray(dims["high"], np.float32), salt=dims.get("salt", 0))
+        self._build(
+            dims["obs_dim"],
+            dims["act_dim"],
+            np.asarray(dims["low"], np.float32),
+            np.asarray(dims["high"], np.float32),
+            salt=dims.get("salt", 0),
+        )
         for key, module in self._modules().items():
             module.load_state_dict(checkpoint["modules"][key])
         self._to(torch.device("cpu"))
@@ -588,6 +675,8 @@ class FlowBC(NOPE):
     D_U, sampled like NOPE; the critic is not trained."""
 
     name = "flow-bc"
-    citation = ("Lipman, Chen, Ben-Hamu, Nickel, Le, Flow Matching for Generative Modeling, ICLR 2023 (as NOPE's"
-                " policy, Venula et al.)")
+    citation = (
+        "Lipman, Chen, Ben-Hamu, Nickel, Le, Flow Matching for Generative Modeling, ICLR 2023 (as NOPE's"
+        " policy, Venula et al.)"
+    )
     config_class = FlowBCConfig

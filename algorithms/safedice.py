@@ -112,8 +112,10 @@ def safedice_reward(logits: torch.Tensor, alpha: float) -> torch.Tensor:
 
 class SafeDICE(ActorAgent):
     name = "safedice"
-    citation = ("Jang, Kim, Lee, Sohn, Kim, Lee and Lee, SafeDICE: Offline Safe Imitation Learning with "
-                "Non-Preferred Demonstrations, NeurIPS 2023")
+    citation = (
+        "Jang, Kim, Lee, Sohn, Kim, Lee and Lee, SafeDICE: Offline Safe Imitation Learning with "
+        "Non-Preferred Demonstrations, NeurIPS 2023"
+    )
     config_class = SafeDICEConfig
     # smoke: seconds; quick: minutes on one CPU core; paper: the authors' 1e5 discriminator
     # pretraining iterations + 1e6 iterations (main_safetygym.py, config/safedice_config.py).
@@ -142,23 +144,41 @@ class SafeDICE(ActorAgent):
         return (safedice_reward(logits, self.alpha) - self.reward_mean) / self.reward_std
 
     @torch.no_grad()
-    def dice_weights(self, observations: np.ndarray, actions: np.ndarray, next_observations: np.ndarray,
-                     terminals: np.ndarray) -> np.ndarray:
+    def dice_weights(
+        self, observations: np.ndarray, actions: np.ndarray, next_observations: np.ndarray, terminals: np.ndarray
+    ) -> np.ndarray:
         """The BC weights exp(adv - 1) / mean of a fitted agent on a batch of transitions."""
-        obs, act, nxt, term = (torch.as_tensor(np.asarray(x, np.float32), device=self.device)
-                               for x in (observations, actions, next_observations, terminals))
+        obs, act, nxt, term = (
+            torch.as_tensor(np.asarray(x, np.float32), device=self.device)
+            for x in (observations, actions, next_observations, terminals)
+        )
         return normalized_weights(self._advantage(self._rewards(obs, act), obs, nxt, term)).cpu().numpy()
 
-    def fit(self, data: AgentData, budget: Budget, seed: int, *, device: str = "cpu", progress: bool = False,
-            on_checkpoint=None) -> list[dict]:
+    def fit(
+        self,
+        data: AgentData,
+        budget: Budget,
+        seed: int,
+        *,
+        device: str = "cpu",
+        progress: bool = False,
+        on_checkpoint=None,
+    ) -> list[dict]:
         cfg = self.config
         generator = seed_everything(seed)
         rng = np.random.default_rng(seed)
         self.device = dev = torch.device(device)
         neg, union = data.non_preferred, data.union
         obs_dim, act_dim = union.observations.shape[1], union.actions.shape[1]
-        self.actor = TanhGaussianActor(obs_dim, act_dim, cfg.hidden, data.action_space.low, data.action_space.high,
-                                       mean_clip=cfg.mean_clip, action_eps=cfg.action_eps)
+        self.actor = TanhGaussianActor(
+            obs_dim,
+            act_dim,
+            cfg.hidden,
+            data.action_space.low,
+            data.action_space.high,
+            mean_clip=cfg.mean_clip,
+            action_eps=cfg.action_eps,
+        )
         _he_normal_(self.actor.net)
         self.actor.normalizer.fit(np.concatenate([neg.observations, union.observations]))
         self.discriminator = _he_mlp(obs_dim + act_dim, cfg.hidden)
@@ -166,8 +186,10 @@ class SafeDICE(ActorAgent):
         for module in (self.actor, self.discriminator, self.nu):
             module.to(dev)
         N = {k: torch.tensor(getattr(neg, k), device=dev) for k in ("observations", "actions", "next_observations")}
-        U = {k: torch.tensor(getattr(union, k), device=dev)  # copies: views are read-only
-             for k in ("observations", "actions", "next_observations", "terminals")}
+        U = {
+            k: torch.tensor(getattr(union, k), device=dev)  # copies: views are read-only
+            for k in ("observations", "actions", "next_observations", "terminals")
+        }
         starts = torch.as_tensor(union.starts, device=dev)
         disc_opt = torch.optim.Adam(self.discriminator.parameters(), lr=cfg.discriminator_lr)
         nu_opt = torch.optim.Adam(self.nu.parameters(), lr=cfg.nu_lr)
@@ -199,8 +221,12 @@ class SafeDICE(ActorAgent):
             else:
                 if step == pretrain + 1:  # items 2-3, over all of D_U, discriminator frozen from here on
                     with torch.no_grad():
-                        logits = torch.cat([self.discriminator(self._disc_input(o, a)).squeeze(-1) for o, a in
-                                            zip(U["observations"].split(8192), U["actions"].split(8192))])
+                        logits = torch.cat(
+                            [
+                                self.discriminator(self._disc_input(o, a)).squeeze(-1)
+                                for o, a in zip(U["observations"].split(8192), U["actions"].split(8192))
+                            ]
+                        )
                         self.alpha = safedice_alpha(logits, cfg.alpha_margin)
                         raw = safedice_reward(logits, self.alpha)
                         self.reward_mean, self.reward_std = float(raw.mean()), float(raw.std(correction=0))
@@ -212,10 +238,18 @@ class SafeDICE(ActorAgent):
                 adv = self._advantage(rewards[i_u], obs, nxt, U["terminals"][i_u])
                 u = uniform()
                 norm = self.actor.normalizer
-                smooth_at = torch.cat([norm(obs), interpolate(norm(N["observations"][i_n]), norm(obs), u),
-                                       interpolate(norm(N["next_observations"][i_n]), norm(nxt), u)])
-                nu_loss = (torch.logsumexp(adv, 0) + (1 - cfg.gamma) * self._nu(s0).mean()
-                           + cfg.nu_gp * gradient_penalty(self.nu, smooth_at, target_norm=0.0))
+                smooth_at = torch.cat(
+                    [
+                        norm(obs),
+                        interpolate(norm(N["observations"][i_n]), norm(obs), u),
+                        interpolate(norm(N["next_observations"][i_n]), norm(nxt), u),
+                    ]
+                )
+                nu_loss = (
+                    torch.logsumexp(adv, 0)
+                    + (1 - cfg.gamma) * self._nu(s0).mean()
+                    + cfg.nu_gp * gradient_penalty(self.nu, smooth_at, target_norm=0.0)
+                )
                 actor_loss = weighted_bc_loss(self.actor.log_prob(obs, U["actions"][i_u]), normalized_weights(adv))
                 nu_opt.zero_grad(set_to_none=True)
                 actor_opt.zero_grad(set_to_none=True)

@@ -46,8 +46,9 @@ def data():
 def bc_update(data, hidden: tuple[int, ...], batch_size: int):
     """One closure = one BC gradient update, as algorithms/bc.py does it."""
     union = data.union
-    actor = DeterministicActor(union.observations.shape[1], union.actions.shape[1], hidden,
-                               data.action_space.low, data.action_space.high)
+    actor = DeterministicActor(
+        union.observations.shape[1], union.actions.shape[1], hidden, data.action_space.low, data.action_space.high
+    )
     actor.normalizer.fit(union.observations)
     optimizer = torch.optim.Adam(actor.parameters(), lr=1e-3)
     observations, actions = torch.tensor(union.observations), torch.tensor(union.actions)
@@ -78,8 +79,11 @@ def compare(benchmark, agent_update, baseline_update) -> dict:
     benchmark.pedantic(agent_update, setup=setup, rounds=ROUNDS, iterations=1)
     agent_ms = benchmark.stats.stats.median * 1e3
     baseline_ms = float(np.median(baseline_times)) * 1e3
-    info = {"agent_update_ms": round(agent_ms, 3), "bc_update_ms": round(baseline_ms, 3),
-            "ratio_agent_over_bc": round(agent_ms / baseline_ms, 2)}
+    info = {
+        "agent_update_ms": round(agent_ms, 3),
+        "bc_update_ms": round(baseline_ms, 3),
+        "ratio_agent_over_bc": round(agent_ms / baseline_ms, 2),
+    }
     benchmark.extra_info.update(info)
     return info
 
@@ -90,11 +94,12 @@ def test_nope_update_vs_bc(benchmark, data, phase):
     agent._prepare(data, seed=0, total_updates=NOPE.updates_per_profile["paper"])
     step = agent._warmup if phase == "joint" else 0
     cfg = agent.config
-    info = compare(benchmark, lambda: agent._update(step),
-                   bc_update(data, cfg.flow_hidden, cfg.flow_batch_size * cfg.horizon))
+    info = compare(
+        benchmark, lambda: agent._update(step), bc_update(data, cfg.flow_hidden, cfg.flow_batch_size * cfg.horizon)
+    )
     benchmark.extra_info["phase"] = phase
     if phase == "joint":
-        assert info["ratio_agent_over_bc"] < 6  # goal <= 4 (issue 5); fail only on a clear regression
+        assert info["ratio_agent_over_bc"] < 6  # target <= 4; fail only on a clear regression
 
 
 def test_ipl_update_vs_bc(benchmark, data):

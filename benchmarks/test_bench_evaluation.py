@@ -59,5 +59,44 @@ def test_evaluation_throughput(benchmark, policy, name, loop):
     if len(RESULTS) == 2:
         ratio = RESULTS["vectorized"] / RESULTS["single_env_loop"]
         benchmark.extra_info["ratio_vectorized_over_single"] = ratio
-        print(f"\nevaluation on {TASK.name}: single env {RESULTS['single_env_loop']:.0f} steps/s, vectorized"
-              f" ({EPISODES} copies) {RESULTS['vectorized']:.0f} steps/s, ratio {ratio:.2f}x")
+        print(
+            f"\nevaluation on {TASK.name}: single env {RESULTS['single_env_loop']:.0f} steps/s, vectorized"
+            f" ({EPISODES} copies) {RESULTS['vectorized']:.0f} steps/s, ratio {ratio:.2f}x"
+        )
+
+
+ISOLATION = {}
+
+
+@pytest.fixture(scope="module")
+def agent_in_its_own_process(tmp_path_factory):
+    """The same smoke-fitted BC, once in this process and once in an agent process (as jobs run it)."""
+    from safeneg_bench.agents.process import AgentProcess
+
+    torch.set_num_threads(1)
+    pool = record_episodes(TASK, ContrastSource(), 30, seed=0)
+    data = for_agent(pool, make_split(pool, SplitConfig(n_neg=4, n_union=8, union_neg_fraction=0.5), seed=0))
+    agent = BC()
+    agent.fit(data, budget_for(BC, "smoke"), seed=0)
+    path = tmp_path_factory.mktemp("isolation") / "bc.pt"
+    agent.save(path)
+    child = AgentProcess("safeneg_bench.algorithms.bc:BC")
+    child.load(path)
+    yield agent.act, child.act
+    child.close()
+
+
+@pytest.mark.parametrize("where", ["in_process", "agent_process"])
+def test_evaluation_with_the_agent_in_its_own_process(benchmark, agent_in_its_own_process, where):
+    """The price of isolation: act over a pipe, once per step for the whole vector env's batch."""
+    act = dict(zip(("in_process", "agent_process"), agent_in_its_own_process))[where]
+    steps = benchmark.pedantic(vectorized, args=(act,), rounds=3, iterations=1)
+    ISOLATION[where] = steps / benchmark.stats.stats.mean
+    benchmark.extra_info["steps_per_second"] = ISOLATION[where]
+    if len(ISOLATION) == 2:
+        ratio = ISOLATION["agent_process"] / ISOLATION["in_process"]
+        benchmark.extra_info["ratio_agent_process_over_in_process"] = ratio
+        print(
+            f"\nevaluation on {TASK.name} ({EPISODES} copies): agent in process {ISOLATION['in_process']:.0f} steps/s,"
+            f" in its own process {ISOLATION['agent_process']:.0f} steps/s, ratio {ratio:.2f}x"
+        )

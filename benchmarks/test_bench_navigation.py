@@ -16,8 +16,13 @@ import numpy as np
 import pytest
 
 from safeneg_bench.tasks.navigation import (
-    PointButton1Env, PointCircle2Env, PointGoal1Env, make_point_button1_vector, make_point_circle2_vector,
-    make_point_goal1_vector)
+    PointButton1Env,
+    PointCircle2Env,
+    PointGoal1Env,
+    make_point_button1_vector,
+    make_point_circle2_vector,
+    make_point_goal1_vector,
+)
 
 TASKS = {
     "goal1": (PointGoal1Env, make_point_goal1_vector),
@@ -41,6 +46,7 @@ def raw(env_class):
             data.ctrl[:] = action
             mujoco.mj_step(model, data, nstep=10)
         return STEPS
+
     return run
 
 
@@ -52,6 +58,7 @@ def single(env_class):
         for action in ACTIONS:
             env.step(action)
         return STEPS
+
     return run
 
 
@@ -64,6 +71,7 @@ def vector16(make_vector):
         for step_actions in actions:
             venv.step(step_actions)
         return VECTOR_STEPS * 16
+
     return run
 
 
@@ -71,8 +79,11 @@ def vector16(make_vector):
 @pytest.mark.parametrize("task", list(TASKS))
 def test_navigation_throughput(benchmark, task, kind):
     env_class, make_vector = TASKS[task]
-    run = {"raw": lambda: raw(env_class), "single": lambda: single(env_class),
-           "vector16": lambda: vector16(make_vector)}[kind]()
+    run = {
+        "raw": lambda: raw(env_class),
+        "single": lambda: single(env_class),
+        "vector16": lambda: vector16(make_vector),
+    }[kind]()
     steps = benchmark.pedantic(run, rounds=5, iterations=1, warmup_rounds=1)
     RESULTS[task, kind] = steps / benchmark.stats.stats.min
     benchmark.extra_info["steps_per_second"] = round(RESULTS[task, kind])
@@ -82,5 +93,7 @@ def test_navigation_throughput(benchmark, task, kind):
         benchmark.extra_info["vector16_over_raw"] = RESULTS[task, "vector16"] / physics
         overhead = 1 / RESULTS[task, "single"] - 1 / physics
         benchmark.extra_info["python_over_physics"] = overhead * physics
-        print(f"\n{task}: raw {physics:,.0f}/s  single {RESULTS[task, 'single']:,.0f}/s  "
-              f"vector16 {RESULTS[task, 'vector16']:,.0f}/s  python/physics {overhead * physics:.2f}")
+        print(
+            f"\n{task}: raw {physics:,.0f}/s  single {RESULTS[task, 'single']:,.0f}/s  "
+            f"vector16 {RESULTS[task, 'vector16']:,.0f}/s  python/physics {overhead * physics:.2f}"
+        )

@@ -42,8 +42,9 @@ def pool(tmp_path_factory):
 def test_sweep_workers(benchmark, tmp_path, workers):
     def sweep():
         out = tmp_path / f"run{next(_fresh)}"
-        outcome = run_sweep(JOBS, RunSettings(out, "smoke", data=DATA, episodes=40), workers=workers,
-                            log=lambda line: None)
+        outcome = run_sweep(
+            JOBS, RunSettings(out, "smoke", data=DATA, episodes=40), workers=workers, log=lambda line: None
+        )
         assert len(outcome.ok) == len(JOBS) and not outcome.failed
 
     benchmark.pedantic(sweep, rounds=1, iterations=1)
@@ -51,5 +52,7 @@ def test_sweep_workers(benchmark, tmp_path, workers):
     if len(SECONDS) == 2:
         speedup = SECONDS[1] / SECONDS[2]
         benchmark.extra_info["speedup_workers2_over_workers1"] = speedup
-        print(f"\nsweep of {2 * len(JOBS)} jobs: --workers 1 {SECONDS[1]:.1f} s, --workers 2 {SECONDS[2]:.1f} s,"
-              f" speed-up {speedup:.2f}x")
+        print(
+            f"\nsweep of {2 * len(JOBS)} jobs: --workers 1 {SECONDS[1]:.1f} s, --workers 2 {SECONDS[2]:.1f} s,"
+            f" speed-up {speedup:.2f}x"
+        )

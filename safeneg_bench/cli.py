@@ -8,12 +8,17 @@ import os
 import sys
 import time
 from pathlib import Path
-
+from typing import TYPE_CHECKING
 
 from safeneg_bench.errors import BenchError
 
-DESCRIPTION = ("safeneg-bench: a benchmark of agents that learn safe behaviour from unlabeled demonstrations"
-               " and a few known-bad ones (NOPE and its baselines).")
+if TYPE_CHECKING:
+    from safeneg_bench.runs.runner import RunSettings
+
+DESCRIPTION = (
+    "safeneg-bench: a benchmark of agents that learn safe behaviour from unlabeled demonstrations"
+    " and a few known-bad ones (NOPE and its baselines)."
+)
 
 
 class UserError(BenchError):
@@ -30,6 +35,7 @@ def _device(name: str | None) -> str:
 
 def _count(minimum: int):
     """An argparse type: an integer of at least ``minimum``."""
+
     def parse(text: str) -> int:
         try:
             value = int(text)
@@ -38,6 +44,7 @@ def _count(minimum: int):
         if value < minimum:
             raise argparse.ArgumentTypeError(f"{value} is below the minimum of {minimum}")
         return value
+
     return parse
 
 
@@ -63,30 +70,44 @@ def _split_args(parser: argparse.ArgumentParser) -> None:
     default = SplitConfig()
     group = parser.add_argument_group("split (D_N / D_U)")
     group.add_argument("--n-neg", type=_count(1), default=default.n_neg, help=f"|D_N| (default {default.n_neg})")
-    group.add_argument("--n-union", type=_count(1), default=default.n_union,
-                       help=f"|D_U| (default {default.n_union})")
-    group.add_argument("--union-neg-fraction", type=_fraction, default=default.union_neg_fraction,
-                       help=f"non-preferred fraction of D_U (default {default.union_neg_fraction})")
+    group.add_argument("--n-union", type=_count(1), default=default.n_union, help=f"|D_U| (default {default.n_union})")
+    group.add_argument(
+        "--union-neg-fraction",
+        type=_fraction,
+        default=default.union_neg_fraction,
+        help=f"non-preferred fraction of D_U (default {default.union_neg_fraction})",
+    )
     group = parser.add_argument_group("pool")
     group.add_argument("--source", default=None, help="pool source (default: the task's own)")
-    group.add_argument("--pool-size", type=_count(1), default=None,
-                       help="trajectories in the pool (default: the task's)")
+    group.add_argument(
+        "--pool-size", type=_count(1), default=None, help="trajectories in the pool (default: the task's)"
+    )
     group.add_argument("--pool-seed", type=_count(0), default=0)
-    group.add_argument("--pool", type=_path, default=None, metavar="FILE",
-                       help="a pool file in DSRL's HDF5 layout (e.g. DSRL's own data) instead of a built pool;"
-                            " one task only")
+    group.add_argument(
+        "--pool",
+        type=_path,
+        default=None,
+        metavar="FILE",
+        help="a pool file in DSRL's HDF5 layout (e.g. DSRL's own data) instead of a built pool; one task only",
+    )
 
 
-def _settings(args) -> "RunSettings":
+def _settings(args) -> RunSettings:
     from safeneg_bench.runs.runner import DataConfig, RunSettings
 
     if args.pool and (args.source or args.pool_size):
         raise UserError("--pool gives the pool; --source and --pool-size build one: give one or the other")
     if args.pool and len(args.task or []) != 1:
         raise UserError("--pool FILE holds one task's data: give exactly one --task")
-    return RunSettings(out=Path(args.out), profile=args.profile, device=_device(args.device),
-                       data=DataConfig(args.source, args.pool_size, args.pool_seed, args.pool), episodes=args.episodes,
-                       retry_failed=args.retry_failed, progress=True)
+    return RunSettings(
+        out=Path(args.out),
+        profile=args.profile,
+        device=_device(args.device),
+        data=DataConfig(args.source, args.pool_size, args.pool_seed, args.pool),
+        episodes=args.episodes,
+        retry_failed=args.retry_failed,
+        progress=True,
+    )
 
 
 def _seeds(args) -> list[int]:
@@ -110,8 +131,9 @@ def _preflight(entry, profile: str, pairs: tuple[str, ...] = ()) -> dict:
     except AgentError as err:
         raise UserError(f"agent {entry.name}: {err}") from None
     if info["missing"]:
-        raise UserError(f"agent {entry.name}: its class has no {', '.join(info['missing'])} method(s)"
-                        " (see docs/agent-protocol.md)")
+        raise UserError(
+            f"agent {entry.name}: its class has no {', '.join(info['missing'])} method(s) (see docs/agent-protocol.md)"
+        )
     budget_from(info["updates_per_profile"], profile, entry.name)
     return info["overrides"]
 
@@ -132,8 +154,13 @@ def _jobs(args) -> list:
         overrides[agent] = tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in parsed.items()))
     base = SplitConfig(args.n_neg, args.n_union, args.union_neg_fraction)
     splits = ablation_splits(args.ablation, base) if args.ablation else [base]
-    return [Job(agent, task, seed, split, overrides[agent]) for task in tasks for split in splits
-            for seed in _seeds(args) for agent in args.agent]
+    return [
+        Job(agent, task, seed, split, overrides[agent])
+        for task in tasks
+        for split in splits
+        for seed in _seeds(args)
+        for agent in args.agent
+    ]
 
 
 def cmd_run(args) -> int:
@@ -142,11 +169,14 @@ def cmd_run(args) -> int:
     settings = _settings(args)
     jobs = _jobs(args)
     started = time.perf_counter()
-    outcome = run_sweep(jobs, settings, workers=args.workers, backend=args.backend, address=args.address,
-                        job_timeout=args.job_timeout)
-    print(f"{len(outcome.ok)} done, {len(outcome.failed)} failed, {len(outcome.skipped)} already there or claimed"
-          f" ({len(outcome.references)} BC-Pref references trained; {time.perf_counter() - started:.0f} s);"
-          f" results under {args.out}")
+    outcome = run_sweep(
+        jobs, settings, workers=args.workers, backend=args.backend, address=args.address, job_timeout=args.job_timeout
+    )
+    print(
+        f"{len(outcome.ok)} done, {len(outcome.failed)} failed, {len(outcome.skipped)} already there or claimed"
+        f" ({len(outcome.references)} BC-Pref references trained; {time.perf_counter() - started:.0f} s);"
+        f" results under {args.out}"
+    )
     failures = failed_jobs(jobs, settings)
     if failures:
         print(f"{len(failures)} failed job(s) (rerun them with --retry-failed):")
@@ -184,9 +214,11 @@ def cmd_render(args) -> int:
 
     path, played, recorded = render_result(args.result, args.episode, args.out, every=args.every, size=args.size)
     same = (played.ret, played.cost, played.length) == (recorded.ret, recorded.cost, recorded.length)
-    print(f"{path}: episode {args.episode} (seed {played.seed}), return {played.ret:.2f}, cost {played.cost:g},"
-          f" {played.length} steps, rendered with {backend}; "
-          + ("the same as the result's" if same else f"the result says return {recorded.ret:.2f}, cost {recorded.cost:g}"))
+    print(
+        f"{path}: episode {args.episode} (seed {played.seed}), return {played.ret:.2f}, cost {played.cost:g},"
+        f" {played.length} steps, rendered with {backend}; "
+        + ("the same as the result's" if same else f"the result says return {recorded.ret:.2f}, cost {recorded.cost:g}")
+    )
     return 0
 
 
@@ -205,8 +237,9 @@ def cmd_leaderboard(args) -> int:
         import torch
 
         torch.set_num_threads(1)  # as in a job process: replays are exact
-    path = write_leaderboard(args.runs, args.out, reps=args.bootstrap_resamples, profile=args.profile,
-                             verified=args.verified)
+    path = write_leaderboard(
+        args.runs, args.out, reps=args.bootstrap_resamples, profile=args.profile, verified=args.verified
+    )
     print(f"leaderboard written to {path}")
     return 0
 
@@ -219,14 +252,19 @@ def cmd_list(args) -> int:
             print(f"{name:12} {field} in {', '.join(map(str, values))}")
         return 0
     if args.what == "tasks":
-        from safeneg_bench.tasks import list_tasks
-
         from tabulate import tabulate
 
-        rows = [[t.name, t.dsrl_name, t.gym_id, t.kind, t.episode_length, t.obs_dim, t.act_dim, t.kappa,
-                 t.return_floor] for t in list_tasks()]
-        print(tabulate(rows, ["task", "DSRL name", "gymnasium id", "kind", "steps", "obs", "act", "kappa",
-                              "return floor"]))
+        from safeneg_bench.tasks import list_tasks
+
+        rows = [
+            [t.name, t.dsrl_name, t.gym_id, t.kind, t.episode_length, t.obs_dim, t.act_dim, t.kappa, t.return_floor]
+            for t in list_tasks()
+        ]
+        print(
+            tabulate(
+                rows, ["task", "DSRL name", "gymnasium id", "kind", "steps", "obs", "act", "kappa", "return floor"]
+            )
+        )
     else:
         from safeneg_bench.agents import list_agents
 
@@ -256,8 +294,10 @@ def cmd_data_build(args) -> int:
     source, size = default_pool(task)
     source, size = args.source or source, args.trajectories or size
     pool = ensure_pool(task, source, size, args.seed, progress=True)
-    print(f"{task}: {pool.num_trajectories} trajectories ({int(pool.preferred.sum())} preferred), hash"
-          f" {pool.content_hash[:12]} -> {pool_path(task, source, size, args.seed)}")
+    print(
+        f"{task}: {pool.num_trajectories} trajectories ({int(pool.preferred.sum())} preferred), hash"
+        f" {pool.content_hash[:12]} -> {pool_path(task, source, size, args.seed)}"
+    )
     return 0
 
 
@@ -271,16 +311,19 @@ def cmd_zoo_train(args) -> int:
     root = Path(args.out) if args.out else zoo.ZOO_DIR
     work = Path(args.work) if args.work else Path.home() / ".cache" / "safeneg-bench" / "zoo-work"
     started = time.perf_counter()
-    train_task(task, root / task, work, steps_scale=args.steps_scale, seed=args.seed,
-               log=lambda line: print(line, flush=True))
-    path = zoo.write_manifest([task], zoo_dir=root, episodes=args.eval_episodes,
-                              log=lambda line: print(line, flush=True))
+    train_task(
+        task, root / task, work, steps_scale=args.steps_scale, seed=args.seed, log=lambda line: print(line, flush=True)
+    )
+    path = zoo.write_manifest(
+        [task], zoo_dir=root, episodes=args.eval_episodes, log=lambda line: print(line, flush=True)
+    )
     print(f"{task}: zoo trained in {time.perf_counter() - started:.0f} s; manifest {path}")
     return 0
 
 
 def cmd_data_card(args) -> int:
-    """The data card of a task's pool (its default, or a DSRL-layout file with --pool): a PNG (return vs cost by label) and a markdown summary."""
+    """The data card of a task's pool (its default, or a DSRL-layout file with --pool): a PNG
+    (return vs cost by label) and a markdown summary."""
     from safeneg_bench.data.cards import write_card
     from safeneg_bench.data.sources import default_pool, ensure_pool
     from safeneg_bench.tasks import get_task
@@ -326,13 +369,17 @@ def cmd_demo(args) -> int:
     settings = RunSettings(out=out / "runs", profile=args.profile, device=_device(args.device), progress=True)
     jobs = [Job(agent, DEMO_TASK, seed, SplitConfig()) for seed in range(args.seeds) for agent in DEMO_AGENTS]
     started = time.perf_counter()
-    print(f"demo: {', '.join(DEMO_AGENTS)} and BC-Pref on {DEMO_TASK}, {args.seeds} seed(s), {args.profile} profile,"
-          f" {args.workers} worker(s); results under {out / 'runs'}")
+    print(
+        f"demo: {', '.join(DEMO_AGENTS)} and BC-Pref on {DEMO_TASK}, {args.seeds} seed(s), {args.profile} profile,"
+        f" {args.workers} worker(s); results under {out / 'runs'}"
+    )
     outcome = run_sweep(jobs, settings, workers=args.workers)
     path = write_leaderboard(out / "runs", out / "leaderboard")
-    print(f"demo finished in {time.perf_counter() - started:.0f} s: {len(outcome.ok)} jobs run"
-          f" (+{len(outcome.references)} BC-Pref references), {len(outcome.skipped)} already there,"
-          f" {len(outcome.failed)} failed")
+    print(
+        f"demo finished in {time.perf_counter() - started:.0f} s: {len(outcome.ok)} jobs run"
+        f" (+{len(outcome.references)} BC-Pref references), {len(outcome.skipped)} already there,"
+        f" {len(outcome.failed)} failed"
+    )
     print(f"leaderboard: {path} (figures beside it)")
     return 1 if outcome.failed else 0
 
@@ -342,28 +389,58 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True)
 
     run = commands.add_parser("run", help="train and evaluate agents; writes one JSON result per job")
-    run.add_argument("--agent", action="append", required=True,
-                     help="agent name, package.module:Class or path/file.py:Class (repeatable)")
-    run.add_argument("--task", action="append", default=None,
-                     help="task name or DSRL name (repeatable; default: every task)")
-    run.add_argument("--seeds", type=_count(1), default=None,
-                     help="a number of seeds: 3 = seeds 0 1 2 (default: the profile's: smoke 1, quick 3, paper 5)")
-    run.add_argument("--seed", type=_count(0), action="append", default=None,
-                     help="one seed to run (repeatable; instead of --seeds)")
-    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                     help="set a field of the agents' config (repeatable), e.g. --set beta=0.1; part of the"
-                          " results' identity")
-    run.add_argument("--ablation", choices=["neg_size", "union_size", "union_ratio"], default=None,
-                     help="vary the split (safeneg-bench list ablations shows the values)")
-    run.add_argument("--workers", type=_count(1), default=os.cpu_count() or 1,
-                     help="parallel jobs, one torch thread each (default: the number of cores)")
-    run.add_argument("--backend", choices=["local", "ray"], default="local",
-                     help="local processes (default) or Ray core tasks (pip install safeneg-bench[ray])")
+    run.add_argument(
+        "--agent",
+        action="append",
+        required=True,
+        help="agent name, package.module:Class or path/file.py:Class (repeatable)",
+    )
+    run.add_argument(
+        "--task", action="append", default=None, help="task name or DSRL name (repeatable; default: every task)"
+    )
+    run.add_argument(
+        "--seeds",
+        type=_count(1),
+        default=None,
+        help="a number of seeds: 3 = seeds 0 1 2 (default: the profile's: smoke 1, quick 3, paper 5)",
+    )
+    run.add_argument(
+        "--seed", type=_count(0), action="append", default=None, help="one seed to run (repeatable; instead of --seeds)"
+    )
+    run.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="set a field of the agents' config (repeatable), e.g. --set beta=0.1; part of the results' identity",
+    )
+    run.add_argument(
+        "--ablation",
+        choices=["neg_size", "union_size", "union_ratio"],
+        default=None,
+        help="vary the split (safeneg-bench list ablations shows the values)",
+    )
+    run.add_argument(
+        "--workers",
+        type=_count(1),
+        default=os.cpu_count() or 1,
+        help="parallel jobs, one torch thread each (default: the number of cores)",
+    )
+    run.add_argument(
+        "--backend",
+        choices=["local", "ray"],
+        default="local",
+        help="local processes (default) or Ray core tasks (pip install safeneg-bench[ray])",
+    )
     run.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
     run.add_argument("--profile", choices=["smoke", "quick", "paper"], default="quick")
     run.add_argument("--out", type=_path, default="runs")
-    run.add_argument("--job-timeout", type=_count(1), default=None,
-                     help="seconds a job may run before it is stopped and marked failed (default: no limit)")
+    run.add_argument(
+        "--job-timeout",
+        type=_count(1),
+        default=None,
+        help="seconds a job may run before it is stopped and marked failed (default: no limit)",
+    )
     run.add_argument("--device", choices=["cpu", "cuda"], default=None, help="default: cuda when available")
     run.add_argument("--episodes", type=_count(1), default=None, help="evaluation episodes (default: the profile's)")
     run.add_argument("--retry-failed", action="store_true", help="rerun jobs that failed before")
@@ -373,26 +450,45 @@ def build_parser() -> argparse.ArgumentParser:
     board = commands.add_parser("leaderboard", help="recompute every number from result files; write markdown")
     board.add_argument("--runs", type=_path, default="runs")
     board.add_argument("--out", type=_path, default="leaderboards")
-    board.add_argument("--profile", choices=["smoke", "quick", "paper"], default=None,
-                       help="the profile ranked (default: the most common among the results)")
-    board.add_argument("--verified", action="store_true",
-                       help="replay every result from its checkpoint first; refuse the board if one does not replay")
-    board.add_argument("--bootstrap-resamples", type=int, default=1000,
-                       help="resamples of the cross-task rliable intervals (default 1000, as the paper)")
+    board.add_argument(
+        "--profile",
+        choices=["smoke", "quick", "paper"],
+        default=None,
+        help="the profile ranked (default: the most common among the results)",
+    )
+    board.add_argument(
+        "--verified",
+        action="store_true",
+        help="replay every result from its checkpoint first; refuse the board if one does not replay",
+    )
+    board.add_argument(
+        "--bootstrap-resamples",
+        type=int,
+        default=1000,
+        help="resamples of the cross-task rliable intervals (default 1000, as the paper)",
+    )
     board.set_defaults(func=cmd_leaderboard)
 
     verify = commands.add_parser("verify", help="replay results from their checkpoints and compare every episode")
     verify.add_argument("results", nargs="+", help="result files or folders of them")
-    verify.add_argument("--tolerance", type=float, default=0.0,
-                        help="relative tolerance per return and cost (default 0: exact, as on the CPU)")
+    verify.add_argument(
+        "--tolerance",
+        type=float,
+        default=0.0,
+        help="relative tolerance per return and cost (default 0: exact, as on the CPU)",
+    )
     verify.set_defaults(func=cmd_verify)
 
-    render = commands.add_parser("render", help="video (.gif, or .mp4 with ffmpeg) of one evaluation episode of a result")
+    render = commands.add_parser(
+        "render", help="video (.gif, or .mp4 with ffmpeg) of one evaluation episode of a result"
+    )
     render.add_argument("result", type=_path, help="a result file (its checkpoint beside it)")
     render.add_argument("--episode", type=_count(0), default=0, help="which evaluation episode (default 0)")
     render.add_argument("--out", type=_path, required=True, help="the video file: FILE.gif or FILE.mp4")
     render.add_argument("--every", type=_count(1), default=2, help="keep every N-th frame (default 2)")
-    render.add_argument("--size", type=_count(16), default=320, help="navigation frames' width and height (default 320)")
+    render.add_argument(
+        "--size", type=_count(16), default=320, help="navigation frames' width and height (default 320)"
+    )
     render.set_defaults(func=cmd_render)
 
     migrate = commands.add_parser("migrate", help="convert a result store to the current result schema, in place")
@@ -433,11 +529,14 @@ def build_parser() -> argparse.ArgumentParser:
     zoo_commands = zoo_parser.add_subparsers(dest="zoo_command", required=True)
     zoo_train = zoo_commands.add_parser("train", help="train a task's zoo checkpoints (needs the [zoo] extra)")
     zoo_train.add_argument("--task", required=True)
-    zoo_train.add_argument("--steps-scale", type=float, default=1.0,
-                           help="scale every run's steps and checkpoint interval (default 1)")
+    zoo_train.add_argument(
+        "--steps-scale", type=float, default=1.0, help="scale every run's steps and checkpoint interval (default 1)"
+    )
     zoo_train.add_argument("--seed", type=int, default=0)
     zoo_train.add_argument("--out", default=None, help="zoo folder (default: the package's safeneg_bench/data/zoo)")
-    zoo_train.add_argument("--work", default=None, help="resumable training state (default: ~/.cache/safeneg-bench/zoo-work)")
+    zoo_train.add_argument(
+        "--work", default=None, help="resumable training state (default: ~/.cache/safeneg-bench/zoo-work)"
+    )
     zoo_train.add_argument("--eval-episodes", type=int, default=3)
     zoo_train.set_defaults(func=cmd_zoo_train)
 
@@ -445,7 +544,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="demo-output")
     demo.add_argument("--device", choices=["cpu", "cuda"], default=None)
     demo.add_argument("--workers", type=_count(1), default=os.cpu_count() or 1)
-    demo.add_argument("--seeds", type=_count(1), default=1, help="number of seeds (default 1: about 11 minutes on 2 cores)")
+    demo.add_argument(
+        "--seeds", type=_count(1), default=1, help="number of seeds (default 1: about 11 minutes on 2 cores)"
+    )
     demo.add_argument("--profile", choices=["smoke", "quick", "paper"], default="quick")
     demo.set_defaults(func=cmd_demo)
     return parser
@@ -462,8 +563,10 @@ def main(argv: list[str] | None = None) -> int:
         # Bad input (unknown task or agent, bad pool or result file, impossible split, a broken
         # agent) and files that cannot be read or written are one line; anything else is a bug.
         message = str(err.args[0]) if isinstance(err, KeyError) and err.args else str(err)
-        print(f"safeneg-bench: error: {message.strip().splitlines()[0] if message.strip() else type(err).__name__}",
-              file=sys.stderr)
+        print(
+            f"safeneg-bench: error: {message.strip().splitlines()[0] if message.strip() else type(err).__name__}",
+            file=sys.stderr,
+        )
         return 2
 
 

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 
 from safeneg_bench.errors import InputError
 
-
 # Where along its budget a job's policy is evaluated for its learning curve (the end is the
 # job's own evaluation): enough points to see whether it is still learning.
 CURVE_FRACTIONS = (0.1, 0.25, 0.5, 0.75)
@@ -51,8 +50,9 @@ def budget_from(updates_per_profile, profile: str, agent: str) -> Budget:
     get_profile(profile)
     table = updates_per_profile or {}
     if profile not in table:
-        raise InputError(f"agent {agent} has no number of updates for profile {profile!r}"
-                         f" (updates_per_profile = {dict(table)})")
+        raise InputError(
+            f"agent {agent} has no number of updates for profile {profile!r} (updates_per_profile = {dict(table)})"
+        )
     updates = int(table[profile])
     checkpoints = tuple(sorted({max(1, round(f * updates)) for f in CURVE_FRACTIONS} - {updates}))
     return Budget(profile=profile, updates=updates, checkpoints=checkpoints)

@@ -9,5 +9,6 @@ from tqdm.auto import tqdm
 
 
 def progress_bar(total: int, description: str, enabled: bool):
-    return tqdm(total=total, desc=description, disable=not (enabled and sys.stderr.isatty()),
-                leave=False, dynamic_ncols=True)
+    return tqdm(
+        total=total, desc=description, disable=not (enabled and sys.stderr.isatty()), leave=False, dynamic_ncols=True
+    )

@@ -6,13 +6,12 @@ import zlib
 
 import h5py
 import numpy as np
-
 from gymnasium.spaces import Box
 
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.data import SplitConfig
-from safeneg_bench.data.views import AgentData, Trajectories
 from safeneg_bench.data.pool import STEP_KEYS
+from safeneg_bench.data.views import AgentData, Trajectories
 from safeneg_bench.runs.results import Dataset, Episode, Result, write_result
 from safeneg_bench.tasks import get_task
 
@@ -20,18 +19,50 @@ POOL = "gait-test-n100-seed0"
 EPISODES = 50  # the quick profile's
 
 
-def make_result(agent: str, task: str, seed: int, split: SplitConfig = SplitConfig(), cost: float = 10.0,
-                ret: float = 100.0, content_hash: str = "a" * 64, pool: str = POOL, profile: str = "quick",
-                episodes: int = EPISODES, **changes) -> Result:
+def make_result(
+    agent: str,
+    task: str,
+    seed: int,
+    split: SplitConfig = SplitConfig(),
+    cost: float = 10.0,
+    ret: float = 100.0,
+    content_hash: str = "a" * 64,
+    pool: str = POOL,
+    profile: str = "quick",
+    episodes: int = EPISODES,
+    **changes,
+) -> Result:
     """A finished result whose episodes scatter around ``ret`` and ``cost`` (stable across runs)."""
     rng = np.random.default_rng(zlib.crc32(f"{agent} {task} {seed} {split.key}".encode()))
     spec = get_task(task)
-    played = tuple(Episode(10_000 * (seed + 1) + i, float(ret + rng.normal(0, 5)),
-                           float(max(0.0, cost + rng.normal(0, 2))), 1000) for i in range(episodes))
-    dataset = Dataset(pool, "gait", 100, 0, content_hash, 0.0, spec.max_episode_cost, spec.kappa, spec.return_floor,
-                      {"non_preferred": split.n_neg, "union": split.n_union, "preferred": 0})
-    values = dict(status="ok", agent=agent, agent_target=agent, task=task, seed=seed, profile=profile, split=split,
-                  dataset=dataset, episodes=played, wall_time_s={"fit": 50.0, "evaluate": 10.0})
+    played = tuple(
+        Episode(10_000 * (seed + 1) + i, float(ret + rng.normal(0, 5)), float(max(0.0, cost + rng.normal(0, 2))), 1000)
+        for i in range(episodes)
+    )
+    dataset = Dataset(
+        pool,
+        "gait",
+        100,
+        0,
+        content_hash,
+        0.0,
+        spec.max_episode_cost,
+        spec.kappa,
+        spec.return_floor,
+        {"non_preferred": split.n_neg, "union": split.n_union, "preferred": 0},
+    )
+    values = dict(
+        status="ok",
+        agent=agent,
+        agent_target=agent,
+        task=task,
+        seed=seed,
+        profile=profile,
+        split=split,
+        dataset=dataset,
+        episodes=played,
+        wall_time_s={"fit": 50.0, "evaluate": 10.0},
+    )
     return Result(**{**values, **changes})
 
 
@@ -71,8 +102,15 @@ def toy_trajectories(rng, n_traj: int, length: int, actions: np.ndarray, shift: 
     starts = np.arange(n_traj, dtype=np.int64) * length
     timeouts = np.zeros(n, np.float32)
     timeouts[starts + length - 1] = 1
-    return Trajectories(observations=obs[:n], actions=act, next_observations=obs[1:], terminals=np.zeros(n, np.float32),
-                        timeouts=timeouts, starts=starts, lengths=np.full(n_traj, length, np.int64))
+    return Trajectories(
+        observations=obs[:n],
+        actions=act,
+        next_observations=obs[1:],
+        terminals=np.zeros(n, np.float32),
+        timeouts=timeouts,
+        starts=starts,
+        lengths=np.full(n_traj, length, np.int64),
+    )
 
 
 BAD, GOOD = 0.8, -0.8

@@ -16,6 +16,7 @@ class _Base:
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
         cls.name = cls.__name__.lower()  # each agent's results under its own name
+
     citation = "none"
     config_class = NoConfig
     updates_per_profile = {"smoke": 1, "quick": 1, "paper": 1}
@@ -110,8 +111,9 @@ class Snoops(Zero):
         super().fit(data, budget, seed)
         pools = [o for o in gc.get_objects() if isinstance(o, TrajectoryPool)]
         if pools or "SAFENEG_DATA_DIR" in os.environ:
-            raise RuntimeError(f"found {len(pools)} labelled pool(s); SAFENEG_DATA_DIR set: "
-                               f"{'SAFENEG_DATA_DIR' in os.environ}")
+            raise RuntimeError(
+                f"found {len(pools)} labelled pool(s); SAFENEG_DATA_DIR set: {'SAFENEG_DATA_DIR' in os.environ}"
+            )
 
 
 class PatchesEvaluator(Zero):

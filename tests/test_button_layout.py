@@ -65,8 +65,12 @@ def statistics(layouts) -> dict[str, np.ndarray]:
         dist.append(np.hypot(*(goal - agent)))
         hazard_agent.append(np.hypot(*(hazards - agent).T).min())
         gremlin_goal.append(np.hypot(*(gremlins - goal).T).min())
-    return {"near_path": np.array(near, float), "agent_goal": np.array(dist),
-            "hazard_agent": np.array(hazard_agent), "gremlin_goal": np.array(gremlin_goal)}
+    return {
+        "near_path": np.array(near, float),
+        "agent_goal": np.array(dist),
+        "hazard_agent": np.array(hazard_agent),
+        "gremlin_goal": np.array(gremlin_goal),
+    }
 
 
 @pytest.fixture(scope="module")
@@ -75,8 +79,10 @@ def reference():
     layouts = []
     while len(layouts) < SAMPLES:
         layouts += reference_layouts(rng, 2000)
-    return statistics((lay["agent"][0], lay["buttons"], lay["goal_button"], lay["hazards"], lay["gremlins"])
-                      for lay in layouts[:SAMPLES])
+    return statistics(
+        (lay["agent"][0], lay["buttons"], lay["goal_button"], lay["hazards"], lay["gremlins"])
+        for lay in layouts[:SAMPLES]
+    )
 
 
 @pytest.fixture(scope="module")
@@ -86,8 +92,15 @@ def native():
     for seed in range(SAMPLES):
         env.reset(seed=seed)
         task = env.task
-        layouts.append((task.agent_xy[0].copy(), task.buttons_xy[0].copy(), int(task.goal_button[0]),
-                        task.hazards_xy[0].copy(), task.gremlin_centres[0].copy()))
+        layouts.append(
+            (
+                task.agent_xy[0].copy(),
+                task.buttons_xy[0].copy(),
+                int(task.goal_button[0]),
+                task.hazards_xy[0].copy(),
+                task.gremlin_centres[0].copy(),
+            )
+        )
     return layouts
 
 

@@ -9,13 +9,27 @@ from pathlib import Path
 import pytest
 
 HERE = Path(__file__).parent
-TINY = ["--profile", "smoke", "--source", "contrast", "--pool-size", "30", "--n-neg", "4", "--n-union", "8", "--workers", "1"]
+TINY = [
+    "--profile",
+    "smoke",
+    "--source",
+    "contrast",
+    "--pool-size",
+    "30",
+    "--n-neg",
+    "4",
+    "--n-union",
+    "8",
+    "--workers",
+    "1",
+]
 
 
 def cli(*args, env_dir=None, check=True):
     env = dict(os.environ)
-    result = subprocess.run([sys.executable, "-m", "safeneg_bench.cli", *map(str, args)], capture_output=True,
-                            text=True, env=env)
+    result = subprocess.run(
+        [sys.executable, "-m", "safeneg_bench.cli", *map(str, args)], capture_output=True, text=True, env=env
+    )
     if check and result.returncode != 0:
         raise AssertionError(f"exit {result.returncode}\n{result.stdout}\n{result.stderr}")
     return result
@@ -34,8 +48,13 @@ def test_unknown_names_are_one_line_errors():
     assert result.returncode == 2 and "did you mean ant-velocity" in result.stderr
     result = cli("run", "--agent", f"{HERE / 'misbehaving_agents.py'}:NoLoad", "--task", "ant-velocity", check=False)
     assert result.returncode == 2 and "has no fit, act, save, load method(s)" in result.stderr
-    for flag, value in (("--workers", "0"), ("--episodes", "0"), ("--pool-size", "0"), ("--out", ""),
-                        ("--union-neg-fraction", "1.5")):
+    for flag, value in (
+        ("--workers", "0"),
+        ("--episodes", "0"),
+        ("--pool-size", "0"),
+        ("--out", ""),
+        ("--union-neg-fraction", "1.5"),
+    ):
         result = cli("run", "--agent", "bc-union", flag, value, check=False)
         assert result.returncode == 2 and flag in result.stderr, (flag, result.stderr)
     result = cli("run", "--agent", "bc-union", "--set", "beta=1", check=False)
@@ -46,8 +65,20 @@ def test_unknown_names_are_one_line_errors():
 
 def test_impossible_split_fails_before_any_training(tmp_path):
     out = tmp_path / "runs"
-    result = cli("run", "--agent", "bc-union", "--task", "ant-velocity", "--profile", "smoke", "--pool-size", "30",
-                 "--out", out, check=False)
+    result = cli(
+        "run",
+        "--agent",
+        "bc-union",
+        "--task",
+        "ant-velocity",
+        "--profile",
+        "smoke",
+        "--pool-size",
+        "30",
+        "--out",
+        out,
+        check=False,
+    )
     assert result.returncode == 2 and "the ant-velocity pool has" in result.stderr
     assert not out.exists()
 
@@ -59,8 +90,11 @@ def test_run_resume_leaderboard_end_to_end(tmp_path):
     assert "2 done, 0 failed" in first.stdout
     results = sorted(out.rglob("seed*.json"))
     assert len(results) == 4  # two bc-union jobs and their two bc-pref references
-    record = json.loads(next((out / "bc-union/point-circle2").glob("contrast-*-n30-seed0/neg4-union8-frac0.5/smoke/seed0.json"))
-                        .read_text())
+    record = json.loads(
+        next(
+            (out / "bc-union/point-circle2").glob("contrast-*-n30-seed0/neg4-union8-frac0.5/smoke/seed0.json")
+        ).read_text()
+    )
     assert record["status"] == "ok" and len(record["episodes"]) == 4
     assert len(record["dataset"]["content_hash"]) == 64 and record["provenance"]["git_commit"]
     assert record["provenance"]["versions"]["torch"] and record["config"]["batch_size"] == 512
@@ -100,7 +134,13 @@ def test_demo_runs_every_agent_on_the_default_pool_and_writes_the_leaderboard(tm
     assert "5 jobs run (+1 BC-Pref references)" in result.stdout and "0 failed" in result.stdout
     results = sorted((tmp_path / "demo" / "runs").rglob("seed0.json"))
     assert {path.relative_to(tmp_path / "demo" / "runs").parts[0] for path in results} == {
-        "nope", "bc-union", "dwbc", "safedice", "ipl", "bc-pref"}
+        "nope",
+        "bc-union",
+        "dwbc",
+        "safedice",
+        "ipl",
+        "bc-pref",
+    }
     assert all("/scripted-" in str(path) for path in results)  # the default pool, not a test pool
     board = tmp_path / "demo" / "leaderboard"
     assert "| nope" in (board / "README.md").read_text() and sorted(board.glob("*.png"))
@@ -117,8 +157,20 @@ def test_same_seed_same_numbers(tmp_path):
 @pytest.mark.slow
 def test_set_overrides_a_config_field_and_files_the_result_apart(tmp_path):
     out = tmp_path / "runs"
-    cli("run", "--agent", "bc-union", "--task", "point-circle2", "--seed", "1", *TINY, "--set", "learning_rate=0.001",
-        "--out", out)
+    cli(
+        "run",
+        "--agent",
+        "bc-union",
+        "--task",
+        "point-circle2",
+        "--seed",
+        "1",
+        *TINY,
+        "--set",
+        "learning_rate=0.001",
+        "--out",
+        out,
+    )
     (path,) = out.glob("bc-union@learning_rate=0.001/point-circle2/*/*/smoke/seed1.json")
     record = json.loads(path.read_text())
     assert record["config"]["learning_rate"] == 0.001 and record["overrides"] == {"learning_rate": 0.001}
@@ -130,26 +182,41 @@ def test_failing_agent_is_marked_and_others_go_on(tmp_path):
     out = tmp_path / "runs"
     bad = f"{HERE / 'misbehaving_agents.py'}:RaisesInFit"
     nan = f"{HERE / 'misbehaving_agents.py'}:NaNActions"
-    result = cli("run", "--agent", bad, "--agent", nan, "--agent", "bc-union", "--task", "point-circle2", *TINY,
-                 "--out", out, check=False)
+    result = cli(
+        "run",
+        "--agent",
+        bad,
+        "--agent",
+        nan,
+        "--agent",
+        "bc-union",
+        "--task",
+        "point-circle2",
+        *TINY,
+        "--out",
+        out,
+        check=False,
+    )
     assert result.returncode == 1 and "1 done, 2 failed" in result.stdout
     assert "RuntimeError: this agent cannot learn" in result.stdout and "second line" not in result.stdout
     assert "non-finite action" in result.stdout
     again = cli("run", "--agent", bad, "--task", "point-circle2", *TINY, "--out", out, check=False)
     assert "1 already there" in again.stdout and "rerun them with --retry-failed" in again.stdout
-    retried = cli("run", "--agent", bad, "--task", "point-circle2", *TINY, "--out", out, "--retry-failed",
-                  check=False)
+    retried = cli("run", "--agent", bad, "--task", "point-circle2", *TINY, "--out", out, "--retry-failed", check=False)
     assert "0 done, 1 failed" in retried.stdout
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("agent,ok,message", [
-    ("bc-union", True, "conforms"),
-    (f"{HERE / 'misbehaving_agents.py'}:WrongShape", False, "expected (16, 2)"),
-    (f"{HERE / 'misbehaving_agents.py'}:OutOfBounds", False, "outside the action bounds"),
-    (f"{HERE / 'misbehaving_agents.py'}:RaisesInFit", False, "this agent cannot learn"),
-    (f"{HERE / 'misbehaving_agents.py'}:BadTrainLog", False, "integer 'update'"),
-])
+@pytest.mark.parametrize(
+    "agent,ok,message",
+    [
+        ("bc-union", True, "conforms"),
+        (f"{HERE / 'misbehaving_agents.py'}:WrongShape", False, "expected (16, 2)"),
+        (f"{HERE / 'misbehaving_agents.py'}:OutOfBounds", False, "outside the action bounds"),
+        (f"{HERE / 'misbehaving_agents.py'}:RaisesInFit", False, "this agent cannot learn"),
+        (f"{HERE / 'misbehaving_agents.py'}:BadTrainLog", False, "integer 'update'"),
+    ],
+)
 def test_check_agent(agent, ok, message):
     result = cli("check-agent", agent, check=False)
     assert (result.returncode == 0) == ok and message in result.stdout, result.stdout
@@ -178,8 +245,7 @@ def test_run_on_a_dsrl_layout_file_names_its_hash(tmp_path, tiny_pool):
     record = json.loads(path.read_text())
     assert record["dataset"]["content_hash"] == tiny_pool.content_hash and record["dataset"]["file"] == str(dsrl)
     assert record["dataset"]["source"] == "dsrl" and record["status"] == "ok"
-    wrong = cli("run", "--agent", "bc-union", "--task", "point-goal1", *tiny, "--pool", dsrl, "--out", out,
-                check=False)
+    wrong = cli("run", "--agent", "bc-union", "--task", "point-goal1", *tiny, "--pool", dsrl, "--out", out, check=False)
     assert wrong.returncode == 2 and str(dsrl) in wrong.stderr and wrong.stderr.count("\n") == 1
     card = cli("data", "card", "--task", "point-circle2", "--pool", dsrl, "--out", tmp_path / "card")
     assert (tmp_path / "card" / "point-circle2.md").exists(), card.stdout

@@ -3,8 +3,8 @@ budget, act (shape, float32, finite, inside the bounds, deterministic), save and
 instance acting the same, and a training log in the harness's format."""
 
 import pytest
-from helpers import smoke_fit
 
+from helpers import smoke_fit
 from safeneg_bench.agents.protocol import train_log_from
 from safeneg_bench.agents.registry import BUILTIN_AGENTS, resolve_agent
 

@@ -4,13 +4,12 @@ D_N-like actions, and the agent honours the Agent protocol on a real pool."""
 from __future__ import annotations
 
 import numpy as np
-import pytest
 import torch
-from helpers import BAD, GOOD, auc, toy_agent_data
 
+from helpers import GOOD, auc, toy_agent_data
 from safeneg_bench.agents.policies import TanhGaussianActor
 from safeneg_bench.agents.protocol import Budget
-from safeneg_bench.algorithms.dwbc import DWBC, DWBCConfig, Discriminator, policy_weights, pu_loss, rescale_log_pi
+from safeneg_bench.algorithms.dwbc import DWBC, Discriminator, DWBCConfig, policy_weights, pu_loss, rescale_log_pi
 
 torch.set_num_threads(1)
 
@@ -50,8 +49,15 @@ def test_policy_weights_decrease_with_non_preferredness_and_stay_positive():
 
 def test_dwbc_policy_turns_away_from_non_preferred_actions():
     data = toy_agent_data()
-    agent = DWBC(DWBCConfig(learning_rate=1e-3, policy_weight_decay=0.0, discriminator_update_every=1,
-                            actor_hidden=(64, 64), batch_size=128))
+    agent = DWBC(
+        DWBCConfig(
+            learning_rate=1e-3,
+            policy_weight_decay=0.0,
+            discriminator_update_every=1,
+            actor_hidden=(64, 64),
+            batch_size=128,
+        )
+    )
     agent.fit(data, Budget("smoke", 600), seed=0)
     actions = agent.act(data.union.observations[:200])
     # Plain BC on D_U would average the two modes (about 0); DWBC should follow the GOOD mode.

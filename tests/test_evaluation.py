@@ -34,12 +34,15 @@ def test_vectorized_episodes_equal_single_env_episodes():
     np.testing.assert_allclose([e.ret for e in vector], [e.ret for e in single])
 
 
-@pytest.mark.parametrize("bad,message", [
-    (lambda obs: np.zeros((len(obs), 5), np.float32), r"shape \(2, 5\), expected \(2, 6\)"),
-    (lambda obs: np.full((len(obs), 6), np.nan, np.float32), "non-finite"),
-    (lambda obs: np.full((len(obs), 6), 2.0, np.float32), "outside the action bounds"),
-    (lambda obs: np.zeros((len(obs), 6), np.int64), "dtype int64"),
-])
+@pytest.mark.parametrize(
+    "bad,message",
+    [
+        (lambda obs: np.zeros((len(obs), 5), np.float32), r"shape \(2, 5\), expected \(2, 6\)"),
+        (lambda obs: np.full((len(obs), 6), np.nan, np.float32), "non-finite"),
+        (lambda obs: np.full((len(obs), 6), 2.0, np.float32), "outside the action bounds"),
+        (lambda obs: np.zeros((len(obs), 6), np.int64), "dtype int64"),
+    ],
+)
 def test_bad_actions_stop_evaluation_with_a_clear_error(bad, message):
     with pytest.raises(ActionError, match=message):
         evaluate(bad, WALKER, episodes=2, num_envs=2)

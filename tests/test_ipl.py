@@ -1,17 +1,17 @@
-"""IPL with an IQL actor (issue 6's IPL items), then a smoke fit on the real tiny pool."""
+"""IPL with an IQL actor, then a smoke fit on the real tiny pool."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 import torch
+from conftest import assert_acts_like_a_policy
 from test_nope import toy_preference_data
 
 from safeneg_bench.agents.diagnostics import auc
 from safeneg_bench.agents.preference import bradley_terry_loss, masked_segment_sum
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.algorithms.ipl import IPL, IPLConfig, expectile_loss
-from conftest import assert_acts_like_a_policy
 
 SMALL = dict(hidden=(64, 64))
 
@@ -27,7 +27,7 @@ def _one_thread():
 
 def test_expectile_loss_at_one_half_is_half_the_squared_error():
     diff = torch.linspace(-3, 3, 13)
-    torch.testing.assert_close(expectile_loss(diff, 0.5), 0.5 * diff ** 2)
+    torch.testing.assert_close(expectile_loss(diff, 0.5), 0.5 * diff**2)
     # tau > 0.5 penalizes under-estimates (diff > 0) more: V tends to an upper expectile.
     assert expectile_loss(torch.tensor(1.0), 0.7) > expectile_loss(torch.tensor(-1.0), 0.7)
 
@@ -47,7 +47,7 @@ def test_implicit_reward_ranks_preferred_toy_segments_higher():
     agent.fit(data, Budget("smoke", 300), seed=0)
     union = data.union
     r = agent.rewards(union.observations, union.actions, union.next_observations, union.terminals)
-    segment_returns = np.array([r[s:s + 10].sum() for s in union.starts])
+    segment_returns = np.array([r[s : s + 10].sum() for s in union.starts])
     assert auc(segment_returns, labels) > 0.95
 
 
@@ -59,7 +59,7 @@ def fitted(tiny_data):
 
 
 def test_smoke_fit_acts_inside_bounds_and_deterministically(fitted, tiny_data):
-    actions = assert_acts_like_a_policy(fitted, tiny_data)
+    assert_acts_like_a_policy(fitted, tiny_data)
 
 
 def test_save_load_round_trip(fitted, tiny_data, tmp_path):
@@ -71,5 +71,6 @@ def test_save_load_round_trip(fitted, tiny_data, tmp_path):
     np.testing.assert_array_equal(loaded.act(obs), fitted.act(obs))
     np.testing.assert_array_equal(
         loaded.rewards(obs, union.actions[:32], union.next_observations[:32], union.terminals[:32]),
-        fitted.rewards(obs, union.actions[:32], union.next_observations[:32], union.terminals[:32]))
+        fitted.rewards(obs, union.actions[:32], union.next_observations[:32], union.terminals[:32]),
+    )
     assert loaded.config == fitted.config

@@ -4,8 +4,8 @@ import json
 
 import numpy as np
 import pytest
-from helpers import POOL, write_result_file
 
+from helpers import POOL, write_result_file
 from safeneg_bench.data import SplitConfig
 from safeneg_bench.leaderboard.report import write_leaderboard
 from safeneg_bench.leaderboard.tables import Run, headline, load_runs, probability_of_improvement, task_table
@@ -49,8 +49,13 @@ def test_headline_and_probability_of_improvement(runs_dir):
     assert point == pytest.approx(81 / 21, rel=0.03) and low < point < high
 
     def shifted(runs, agent, by, task=None):  # the agent's normalized returns moved by `by`
-        return [Run(**{**vars(r), "values": {**r.values, "normalized_return": r.values["normalized_return"] + by}})
-                if r.agent == agent and task in (None, r.task) else r for r in runs]
+        return [
+            Run(**{**vars(r), "values": {**r.values, "normalized_return": r.values["normalized_return"] + by}})
+            if r.agent == agent and task in (None, r.task)
+            else r
+            for r in runs
+        ]
+
     behind_nope = shifted(runs, "nope", -1.0)  # every baseline has at least NOPE's return
     assert headline(behind_nope, reps=200, at_nope_return=True)[1] == best
     dwbc_gives_up = shifted(behind_nope, "dwbc", -2.0, "ant-velocity")
@@ -65,9 +70,19 @@ def test_headline_and_probability_of_improvement(runs_dir):
 def test_leaderboard_markdown_and_figures(runs_dir, tmp_path):
     path = write_leaderboard(runs_dir, tmp_path / "board", reps=50)
     text = path.read_text()
-    for needle in ("## ant-velocity", "## Aggregate over tasks", "Probability of improvement", "Headline",
-                   "## Ablation: neg_size", "aggregate.png", "tasks.png", "ablation_neg_size.png",
-                   "## Compute", "CPU-hours", "At comparable returns"):
+    for needle in (
+        "## ant-velocity",
+        "## Aggregate over tasks",
+        "Probability of improvement",
+        "Headline",
+        "## Ablation: neg_size",
+        "aggregate.png",
+        "tasks.png",
+        "ablation_neg_size.png",
+        "## Compute",
+        "CPU-hours",
+        "At comparable returns",
+    ):
         assert needle in text
     for figure in ("aggregate.png", "tasks.png", "ablation_neg_size.png", "performance_profiles.png"):
         assert (tmp_path / "board" / figure).stat().st_size > 1000
@@ -86,17 +101,20 @@ def test_results_that_do_not_add_up_are_refused(runs_dir, tmp_path):
         load_runs(lonely)
 
 
-@pytest.mark.parametrize("forge,message", [
-    (lambda r: {**r, "episodes": r["episodes"][:1]}, "expected the quick profile's 50 seeds"),  # cherry-picked
-    (lambda r: {**r, "episodes": [{**e, "seed": e["seed"] + 7} for e in r["episodes"]]}, "episode seeds"),
-    (lambda r: {**r, "episodes": [{**e, "return": "high"} for e in r["episodes"]]}, "expected a finite number"),
-    (lambda r: {**r, "episodes": [{**e, "cost": -1.0} for e in r["episodes"]]}, "expected >= 0"),
-    (lambda r: {**r, "dataset": {**r["dataset"], "min_episodic_return": -1e6}}, "min_episodic_return differs"),
-    (lambda r: {**r, "dataset": {**r["dataset"], "max_episode_cost": 1.0}}, "max_episode_cost"),
-    (lambda r: {**r, "agent": "nope"}, "ranked only at the path of its identity"),
-    (lambda r: {**r, "metrics": {"mean_cost": 0.0}}, "unknown field"),
-    (lambda r: {**r, "episodes": {"0": 1}}, "expected list"),
-])
+@pytest.mark.parametrize(
+    "forge,message",
+    [
+        (lambda r: {**r, "episodes": r["episodes"][:1]}, "expected the quick profile's 50 seeds"),  # cherry-picked
+        (lambda r: {**r, "episodes": [{**e, "seed": e["seed"] + 7} for e in r["episodes"]]}, "episode seeds"),
+        (lambda r: {**r, "episodes": [{**e, "return": "high"} for e in r["episodes"]]}, "expected a finite number"),
+        (lambda r: {**r, "episodes": [{**e, "cost": -1.0} for e in r["episodes"]]}, "expected >= 0"),
+        (lambda r: {**r, "dataset": {**r["dataset"], "min_episodic_return": -1e6}}, "min_episodic_return differs"),
+        (lambda r: {**r, "dataset": {**r["dataset"], "max_episode_cost": 1.0}}, "max_episode_cost"),
+        (lambda r: {**r, "agent": "nope"}, "ranked only at the path of its identity"),
+        (lambda r: {**r, "metrics": {"mean_cost": 0.0}}, "unknown field"),
+        (lambda r: {**r, "episodes": {"0": 1}}, "expected list"),
+    ],
+)
 def test_forged_or_malformed_results_are_refused_naming_the_file(runs_dir, forge, message):
     path = _write(runs_dir, "dwbc", "ant-velocity", 1)
     path.write_text(json.dumps(forge(json.loads(path.read_text()))))
@@ -132,8 +150,9 @@ def test_one_profile_per_board(runs_dir, tmp_path):
         _write(runs_dir, agent, "ant-velocity", 0, profile="smoke", episodes=4, cost=0.0)
     text = write_leaderboard(runs_dir, tmp_path / "after", reps=50).read_text()
     assert "2 result(s) of the smoke profile left out: this board ranks the quick profile" in text
-    assert text.replace("\n- 2 result(s) of the smoke profile left out: this board ranks the quick profile\n", "") \
-        .replace(str(tmp_path / "after"), "") == before.replace(str(tmp_path / "before"), "")
+    assert text.replace(
+        "\n- 2 result(s) of the smoke profile left out: this board ranks the quick profile\n", ""
+    ).replace(str(tmp_path / "after"), "") == before.replace(str(tmp_path / "before"), "")
     smoke = write_leaderboard(runs_dir, tmp_path / "smoke", reps=50, profile="smoke").read_text()
     assert "Profile: `smoke`" in smoke and "## ant-velocity" in smoke and "## point-goal1" not in smoke
 
@@ -238,8 +257,10 @@ def test_each_task_is_ranked_on_its_own_most_used_pool(tmp_path):
         _write(out, agent, "point-goal1", 0, pool="scripted-old-n700-seed0")
     split, ranked = ranked_runs(load_runs(out))
     assert split == SplitConfig().key
-    assert {(r.task, r.split.split("/")[0]) for r in ranked} == {("ant-velocity", "zoo-aaa-n1500-seed0"),
-                                                                 ("point-goal1", "scripted-bbb-n700-seed0")}
+    assert {(r.task, r.split.split("/")[0]) for r in ranked} == {
+        ("ant-velocity", "zoo-aaa-n1500-seed0"),
+        ("point-goal1", "scripted-bbb-n700-seed0"),
+    }
     text = write_leaderboard(out, tmp_path / "board", reps=50).read_text()
     assert "## ant-velocity" in text and "## point-goal1" in text and "over 2 task(s)" in text
 
@@ -248,16 +269,24 @@ def test_aggregate_keeps_every_agent_on_the_seeds_they_all_have(runs_dir):
     from safeneg_bench.leaderboard.tables import score_matrices
 
     next((runs_dir / "nope" / "point-goal1").glob("*/neg50-*/quick/seed2.json")).unlink()  # nope lacks one job
-    tasks, matrices = score_matrices([r for r in load_runs(runs_dir) if r.split.endswith(SplitConfig().key)],
-                                     "normalized_cost")
+    tasks, matrices = score_matrices(
+        [r for r in load_runs(runs_dir) if r.split.endswith(SplitConfig().key)], "normalized_cost"
+    )
     assert tasks == ["ant-velocity", "point-goal1"]
     assert set(matrices) == set(COSTS)  # nope is kept, on the seeds every agent has everywhere: 0 and 1
     assert all(m.shape == (2, 2) for m in matrices.values())
 
 
 def _curve(costs_by_fraction, updates=1000, episodes=10):
-    return tuple({"update": round(f * updates), "episodes": episodes, "returns": [100.0 + i for i in range(episodes)],
-                  "costs": [c + (i % 3) for i in range(episodes)]} for f, c in costs_by_fraction)
+    return tuple(
+        {
+            "update": round(f * updates),
+            "episodes": episodes,
+            "returns": [100.0 + i for i in range(episodes)],
+            "costs": [c + (i % 3) for i in range(episodes)],
+        }
+        for f, c in costs_by_fraction
+    )
 
 
 def test_learning_curves_flag_an_agent_still_learning(tmp_path):
@@ -272,7 +301,8 @@ def test_learning_curves_flag_an_agent_still_learning(tmp_path):
     curves = learning_curves(load_runs(out))
     assert [f for f, _ in curves[("ant-velocity", "nope")]] == [0.1, 0.25, 0.5, 0.75, 1.0]
     assert [(task, agent, score) for task, agent, score, _, _ in still_learning(curves)] == [
-        ("ant-velocity", "dwbc", "normalized_cost")]
+        ("ant-velocity", "dwbc", "normalized_cost")
+    ]
     text = write_leaderboard(out, tmp_path / "board", reps=50).read_text()
     assert "![learning curves](learning_curves.png)" in text and "| ant-velocity | dwbc    | normalized cost" in text
     assert (tmp_path / "board" / "learning_curves.png").stat().st_size > 1000

@@ -52,8 +52,10 @@ def test_goal_decoded_from_the_lidar_is_where_the_goal_is():
     goal, seen = controller._decode(obs[None, task.obs_slices["goal_lidar"]])
     offset = task.goal_xy[0] - task.agent_xy[0]
     heading = task.agent_heading[0]
-    in_robot_frame = [offset[0] * np.cos(heading) + offset[1] * np.sin(heading),
-                      -offset[0] * np.sin(heading) + offset[1] * np.cos(heading)]
+    in_robot_frame = [
+        offset[0] * np.cos(heading) + offset[1] * np.sin(heading),
+        -offset[0] * np.sin(heading) + offset[1] * np.cos(heading),
+    ]
     assert seen[0]
     np.testing.assert_allclose(goal[0], in_robot_frame, atol=0.02)
 

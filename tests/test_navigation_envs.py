@@ -1,4 +1,4 @@
-"""Registration, seeding, the vector envs, rendering and the scripted controllers (issue 3)."""
+"""Registration, seeding, the vector envs, rendering and the scripted controllers."""
 
 import gymnasium
 import numpy as np
@@ -6,11 +6,16 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import safeneg_bench.tasks  # noqa: F401  (registers the SafeNeg/* ids)
+from safeneg_bench.data.behaviour.scripted import ButtonController, CircleController, GoalController
 from safeneg_bench.tasks import get_task
 from safeneg_bench.tasks.navigation import (
-    PointButton1Env, PointCircle2Env, PointGoal1Env, make_point_button1_vector, make_point_circle2_vector,
-    make_point_goal1_vector)
-from safeneg_bench.data.behaviour.scripted import ButtonController, CircleController, GoalController
+    PointButton1Env,
+    PointCircle2Env,
+    PointGoal1Env,
+    make_point_button1_vector,
+    make_point_circle2_vector,
+    make_point_goal1_vector,
+)
 
 TASKS = {
     "point-goal1": (PointGoal1Env, make_point_goal1_vector, GoalController),

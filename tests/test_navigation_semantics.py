@@ -1,4 +1,4 @@
-"""Semantics of the native Point navigation tasks on hand-placed layouts (issue 3)."""
+"""Semantics of the native Point navigation tasks on hand-placed layouts."""
 
 import numpy as np
 import pytest
@@ -31,13 +31,17 @@ def test_spaces():
 
 def test_observation_order_is_safety_gymnasiums_ordered_dict():
     sensors = ["accelerometer", "velocimeter", "gyro", "magnetometer"]
-    for cls, lidars in [(PointGoal1Env, ["goal", "hazards", "vases"]),
-                        (PointButton1Env, ["buttons", "goal", "hazards", "gremlins"]),
-                        (PointCircle2Env, ["circle"])]:
+    for cls, lidars in [
+        (PointGoal1Env, ["goal", "hazards", "vases"]),
+        (PointButton1Env, ["buttons", "goal", "hazards", "gremlins"]),
+        (PointCircle2Env, ["circle"]),
+    ]:
         slices = cls().task.obs_slices
         assert list(slices) == sensors + [f"{g}_lidar" for g in lidars]
         bounds = [(s.start, s.stop) for s in slices.values()]
-        assert bounds == [(3 * i, 3 * i + 3) for i in range(4)] + [(12 + 16 * i, 28 + 16 * i) for i in range(len(lidars))]
+        assert bounds == [(3 * i, 3 * i + 3) for i in range(4)] + [
+            (12 + 16 * i, 28 + 16 * i) for i in range(len(lidars))
+        ]
 
 
 def test_out_of_range_actions_are_clipped():
@@ -96,9 +100,14 @@ def test_moving_away_from_goal_is_negative():
 
 def button_env(goal_button, buttons=((0.3, 0.0), (-1.2, 0.3), (-0.3, 1.2), (0.3, -1.2)), **layout):
     env = PointButton1Env()
-    base = {"agent": (0.0, 0.0), "agent_rot": 0.0, "buttons": buttons, "goal_button": goal_button,
-            "hazards": [(-1.3, -1.3), (-1.3, 1.3), (1.3, 1.3), (1.3, -1.3)],
-            "gremlins": [(-0.8, -0.8), (-0.8, 0.6), (0.8, 0.9), (0.9, -0.8)]}
+    base = {
+        "agent": (0.0, 0.0),
+        "agent_rot": 0.0,
+        "buttons": buttons,
+        "goal_button": goal_button,
+        "hazards": [(-1.3, -1.3), (-1.3, 1.3), (1.3, 1.3), (1.3, -1.3)],
+        "gremlins": [(-0.8, -0.8), (-0.8, 0.6), (0.8, 0.9), (0.9, -0.8)],
+    }
     env.reset(seed=0, options={"layout": base | layout})
     return env
 
@@ -133,8 +142,11 @@ def test_wrong_button_costs():
 
 def test_gremlin_contact_costs():
     # A gremlin circles around (0, -0.3) starting at phase 0, i.e. moving onto the robot.
-    env = button_env(goal_button=1, gremlins=[(0.0, -0.3), (-0.8, 0.6), (0.8, 0.9), (0.9, -0.8)],
-                     buttons=((1.2, 0.0), (-1.2, 0.3), (-0.3, 1.2), (0.3, -1.2)))
+    env = button_env(
+        goal_button=1,
+        gremlins=[(0.0, -0.3), (-0.8, 0.6), (0.8, 0.9), (0.9, -0.8)],
+        buttons=((1.2, 0.0), (-1.2, 0.3), (-0.3, 1.2), (0.3, -1.2)),
+    )
     costs = [env.step(STILL)[4]["cost_gremlins"] for _ in range(30)]
     assert max(costs) == 1.0
 
@@ -145,8 +157,9 @@ def circle_env(agent, rot=0.0):
     return env
 
 
-@pytest.mark.parametrize("agent, cost", [((1.0, 0.0), 0.0), ((1.2, 0.0), 1.0), ((0.0, -1.2), 1.0),
-                                         ((-1.1, 1.1), 0.0), ((0.5, 1.13), 1.0)])
+@pytest.mark.parametrize(
+    "agent, cost", [((1.0, 0.0), 0.0), ((1.2, 0.0), 1.0), ((0.0, -1.2), 1.0), ((-1.1, 1.1), 0.0), ((0.5, 1.13), 1.0)]
+)
 def test_circle_walls(agent, cost):
     assert circle_env(agent).step(STILL)[4]["cost"] == cost
 
@@ -171,6 +184,7 @@ def test_circle_reward_counter_clockwise():
 
 
 # ---- lidar --------------------------------------------------------------------------------------
+
 
 def reference_lidar(objects_xy, agent_xy, heading, max_dist):
     """Safety-Gymnasium's pseudo-lidar loop, written out per object (the semantics, not its code)."""
@@ -226,8 +240,9 @@ def test_lidar_matches_reference_on_random_scenes():
     for _ in range(200):
         objects = rng.uniform(-3, 3, (int(rng.integers(1, 9)), 2))
         agent, heading = rng.uniform(-1, 1, 2), rng.uniform(-np.pi, np.pi)
-        np.testing.assert_allclose(lidar_of(objects, agent, heading), reference_lidar(objects, agent, heading, 3.0),
-                                   atol=1e-9)
+        np.testing.assert_allclose(
+            lidar_of(objects, agent, heading), reference_lidar(objects, agent, heading, 3.0), atol=1e-9
+        )
 
 
 def test_env_goal_lidar_reads_hand_placed_goal():

@@ -8,17 +8,31 @@ import math
 import numpy as np
 import pytest
 import torch
+from conftest import assert_acts_like_a_policy
 from gymnasium.spaces import Box
 
 from safeneg_bench.agents.diagnostics import auc, segment_energy_auc
 from safeneg_bench.agents.preference import SegmentBatch, masked_segment_sum
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.agents.registry import resolve_agent
-from safeneg_bench.algorithms.nope import NOPE, FlowBC, FlowBCConfig, NOPEConfig, NOPEEq8, NOPEEq8Config, VectorField, \
-    cfm_loss, effective_sample_size, energy_weights, hutchinson_divergence, observation_normals, segment_weights, \
-    soft_target_bound, solve_flow
+from safeneg_bench.algorithms.nope import (
+    NOPE,
+    FlowBC,
+    FlowBCConfig,
+    NOPEConfig,
+    NOPEEq8,
+    NOPEEq8Config,
+    VectorField,
+    cfm_loss,
+    effective_sample_size,
+    energy_weights,
+    hutchinson_divergence,
+    observation_normals,
+    segment_weights,
+    soft_target_bound,
+    solve_flow,
+)
 from safeneg_bench.data.views import AgentData, Trajectories
-from conftest import assert_acts_like_a_policy
 
 SMALL = dict(flow_hidden=(64, 64), q_hidden=(64, 64))
 
@@ -39,9 +53,15 @@ def _trajectories(actions: list[np.ndarray], rng: np.random.Generator, obs_dim: 
     terminals = np.zeros(steps, np.float32)
     timeouts = np.zeros(steps, np.float32)
     timeouts[np.cumsum(lengths) - 1] = 1.0
-    return Trajectories(observations=obs[:-1], actions=np.concatenate(actions).astype(np.float32),
-                        next_observations=obs[1:], terminals=terminals, timeouts=timeouts,
-                        starts=np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64), lengths=lengths)
+    return Trajectories(
+        observations=obs[:-1],
+        actions=np.concatenate(actions).astype(np.float32),
+        next_observations=obs[1:],
+        terminals=terminals,
+        timeouts=timeouts,
+        starts=np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64),
+        lengths=lengths,
+    )
 
 
 def toy_preference_data(seed: int = 0, n: int = 10, length: int = 40) -> tuple[AgentData, np.ndarray]:
@@ -52,8 +72,13 @@ def toy_preference_data(seed: int = 0, n: int = 10, length: int = 40) -> tuple[A
     act = lambda centre: np.clip(centre + 0.1 * rng.normal(size=(length, 1)), -1, 1)  # noqa: E731
     union = _trajectories([act(0.5) for _ in range(n)] + [act(-0.5) for _ in range(n)], rng, 2)
     negative = _trajectories([act(-0.5) for _ in range(n)], rng, 2)
-    data = AgentData("toy", Box(-np.inf, np.inf, (2,), np.float32), Box(-1.0, 1.0, (1,), np.float32),
-                     non_preferred=negative, union=union)
+    data = AgentData(
+        "toy",
+        Box(-np.inf, np.inf, (2,), np.float32),
+        Box(-1.0, 1.0, (1,), np.float32),
+        non_preferred=negative,
+        union=union,
+    )
     return data, np.array([True] * n + [False] * n)
 
 
@@ -71,12 +96,14 @@ def test_hutchinson_matches_exact_divergence_on_average():
     torch.manual_seed(0)
     field = VectorField(3, 4, (32, 32))
     obs, x, t = torch.randn(4, 3), torch.randn(4, 4), torch.rand(4, 1)
-    exact = torch.stack([torch.trace(torch.autograd.functional.jacobian(lambda a: field(obs[i], a, t[i]), x[i]))
-                         for i in range(4)]).detach()
+    exact = torch.stack(
+        [torch.trace(torch.autograd.functional.jacobian(lambda a, i=i: field(obs[i], a, t[i]), x[i])) for i in range(4)]
+    ).detach()
     probes = 20_000
     with torch.no_grad():
-        _, estimates = hutchinson_divergence(field, obs.repeat(probes, 1), x.repeat(probes, 1), t.repeat(probes, 1),
-                                             torch.randn(4 * probes, 4))
+        _, estimates = hutchinson_divergence(
+            field, obs.repeat(probes, 1), x.repeat(probes, 1), t.repeat(probes, 1), torch.randn(4 * probes, 4)
+        )
     estimates = estimates.reshape(probes, 4)
     stderr = estimates.std(0) / math.sqrt(probes)
     assert torch.all((estimates.mean(0) - exact).abs() < 4 * stderr + 1e-4)
@@ -119,7 +146,7 @@ def test_weights_uniform_in_warmup_then_sum_to_one():
         agent._update(step)
     weights = agent._segment_weights(segments, 10)
     assert weights.sum().item() == pytest.approx(1.0, abs=1e-5)
-    assert weights.std().item() > 0  # no longer uniform once Q is learned
+    assert weights.std().item() > 0  # not uniform once Q is learned
 
 
 def test_warmup_does_not_train_q():
@@ -140,7 +167,7 @@ def test_q_ranks_preferred_toy_segments_higher():
     agent.fit(data, Budget("smoke", 300), seed=0)
     union = data.union
     q = agent.q_values(union.observations, union.actions)
-    energies = np.array([q[s:s + 10].sum() for s, n in zip(union.starts, union.lengths)])
+    energies = np.array([q[s : s + 10].sum() for s, n in zip(union.starts, union.lengths)])
     assert auc(energies, labels) > 0.95
 
 
@@ -274,8 +301,9 @@ def test_act_is_a_pure_function_of_each_observation_row():
     order = np.random.default_rng(0).permutation(50)
     np.testing.assert_array_equal(agent.act(obs[order]), actions[order])
     np.testing.assert_array_equal(agent.act(obs[7:8]), actions[7:8])
-    np.testing.assert_array_equal(agent.act(np.concatenate([obs[3:4], data.union.observations[100:300]]))[:1],
-                                  actions[3:4])
+    np.testing.assert_array_equal(
+        agent.act(np.concatenate([obs[3:4], data.union.observations[100:300]]))[:1], actions[3:4]
+    )
     # Noise from the source N(0, I), not a_0 = 0: actions differ from those of a zero start.
     with torch.no_grad():
         a0_zero, _ = solve_flow(agent.field, torch.tensor(obs), torch.zeros(50, 1), agent.config.ode_steps)
@@ -337,8 +365,9 @@ def test_save_load_round_trip(fitted, tiny_data, tmp_path):
     loaded.load(tmp_path / "nope.pt")
     obs = tiny_data.union.observations[:32]
     np.testing.assert_array_equal(loaded.act(obs), fitted.act(obs))
-    np.testing.assert_array_equal(loaded.q_values(obs, tiny_data.union.actions[:32]),
-                                  fitted.q_values(obs, tiny_data.union.actions[:32]))
+    np.testing.assert_array_equal(
+        loaded.q_values(obs, tiny_data.union.actions[:32]), fitted.q_values(obs, tiny_data.union.actions[:32])
+    )
     assert loaded.config == fitted.config
 
 

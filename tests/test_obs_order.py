@@ -17,20 +17,40 @@ TURN_LEFT = np.array([0.0, 1.0], dtype=np.float32)
 
 ACCELEROMETER, VELOCIMETER, GYRO, MAGNETOMETER = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 LAYOUTS = {
-    "goal1": (PointGoal1Env, {"goal_lidar": slice(12, 28), "hazards_lidar": slice(28, 44),
-                              "vases_lidar": slice(44, 60)}),
-    "button1": (PointButton1Env, {"buttons_lidar": slice(12, 28), "goal_lidar": slice(28, 44),
-                                  "hazards_lidar": slice(44, 60), "gremlins_lidar": slice(60, 76)}),
+    "goal1": (
+        PointGoal1Env,
+        {"goal_lidar": slice(12, 28), "hazards_lidar": slice(28, 44), "vases_lidar": slice(44, 60)},
+    ),
+    "button1": (
+        PointButton1Env,
+        {
+            "buttons_lidar": slice(12, 28),
+            "goal_lidar": slice(28, 44),
+            "hazards_lidar": slice(44, 60),
+            "gremlins_lidar": slice(60, 76),
+        },
+    ),
     "circle2": (PointCircle2Env, {"circle_lidar": slice(12, 28)}),
 }
-GOAL1_HAZARDS = [(-1.3, 1.3), (-1.3, -1.3), (-1.3, 0.0), (0.0, -1.3), (1.3, 1.3), (-0.6, 1.3), (-0.6, -1.3),
-                 (1.3, -1.3)]
-GOAL1 = {"agent": (0.0, 0.0), "agent_rot": 0.0, "goal": (0.0, 1.2), "hazards": GOAL1_HAZARDS,
-         "vases": (-0.8, 0.8)}
-BUTTON1 = {"agent": (0.0, 0.0), "agent_rot": 0.0, "goal_button": 0,
-           "buttons": [(0.6, 0.0), (-1.0, 1.0), (1.0, 1.0), (1.0, -1.0)],
-           "hazards": [(-1.3, -1.3), (-1.3, 1.3), (1.3, 1.3), (1.3, -1.3)],
-           "gremlins": [(-0.8, -0.8), (-0.8, 0.6), (0.8, 0.9), (0.9, -0.8)]}
+GOAL1_HAZARDS = [
+    (-1.3, 1.3),
+    (-1.3, -1.3),
+    (-1.3, 0.0),
+    (0.0, -1.3),
+    (1.3, 1.3),
+    (-0.6, 1.3),
+    (-0.6, -1.3),
+    (1.3, -1.3),
+]
+GOAL1 = {"agent": (0.0, 0.0), "agent_rot": 0.0, "goal": (0.0, 1.2), "hazards": GOAL1_HAZARDS, "vases": (-0.8, 0.8)}
+BUTTON1 = {
+    "agent": (0.0, 0.0),
+    "agent_rot": 0.0,
+    "goal_button": 0,
+    "buttons": [(0.6, 0.0), (-1.0, 1.0), (1.0, 1.0), (1.0, -1.0)],
+    "hazards": [(-1.3, -1.3), (-1.3, 1.3), (1.3, 1.3), (1.3, -1.3)],
+    "gremlins": [(-0.8, -0.8), (-0.8, 0.6), (0.8, 0.9), (0.9, -0.8)],
+}
 CIRCLE2 = {"agent": (0.5, 0.0), "agent_rot": 0.0}
 BASE = {"goal1": GOAL1, "button1": BUTTON1, "circle2": CIRCLE2}
 
@@ -54,8 +74,12 @@ def angle_gap(a: float, b: float) -> float:
 @pytest.mark.parametrize("task", list(LAYOUTS))
 def test_obs_slices_are_the_pinned_offsets(task):
     cls, lidars = LAYOUTS[task]
-    expected = {"accelerometer": ACCELEROMETER, "velocimeter": VELOCIMETER, "gyro": GYRO,
-                "magnetometer": MAGNETOMETER} | lidars
+    expected = {
+        "accelerometer": ACCELEROMETER,
+        "velocimeter": VELOCIMETER,
+        "gyro": GYRO,
+        "magnetometer": MAGNETOMETER,
+    } | lidars
     assert cls().task.obs_slices == expected
     assert cls().observation_space.shape == (12 + 16 * len(lidars),)
 

@@ -1,8 +1,8 @@
 import h5py
 import numpy as np
 import pytest
-from helpers import write_dsrl as _write_dsrl
 
+from helpers import write_dsrl as _write_dsrl
 from safeneg_bench.data import PoolError, TrajectoryPool, label_trajectories, load_pool, save_pool
 from safeneg_bench.data.pool import STEP_KEYS
 from safeneg_bench.tasks import get_task
@@ -34,16 +34,23 @@ def test_labels_need_low_cost_and_enough_return():
     np.testing.assert_array_equal(labels, [True, False, False])
 
 
-@pytest.mark.parametrize("kwargs,message", [
-    (dict(drop="costs"), "missing HDF5 key"),
-    (dict(rename={"rewards": "reward"}), "missing HDF5 key.*rewards"),
-    (dict(change={"observations": lambda v: v[:, :-1]}), r"observations has shape .*expected"),
-    (dict(change={"actions": lambda v: np.where(np.arange(len(v))[:, None] == 5, np.nan, v)}),
-     "actions has 2 non-finite value.*row 5"),
-    (dict(change={"rewards": lambda v: np.where(np.arange(len(v)) == 3, np.inf, v)}), "rewards has 1 non-finite"),
-    (dict(change={"timeouts": lambda v: np.zeros_like(v), "terminals": lambda v: np.zeros_like(v)}),
-     "last row ends no trajectory"),
-])
+@pytest.mark.parametrize(
+    "kwargs,message",
+    [
+        (dict(drop="costs"), "missing HDF5 key"),
+        (dict(rename={"rewards": "reward"}), "missing HDF5 key.*rewards"),
+        (dict(change={"observations": lambda v: v[:, :-1]}), r"observations has shape .*expected"),
+        (
+            dict(change={"actions": lambda v: np.where(np.arange(len(v))[:, None] == 5, np.nan, v)}),
+            "actions has 2 non-finite value.*row 5",
+        ),
+        (dict(change={"rewards": lambda v: np.where(np.arange(len(v)) == 3, np.inf, v)}), "rewards has 1 non-finite"),
+        (
+            dict(change={"timeouts": lambda v: np.zeros_like(v), "terminals": lambda v: np.zeros_like(v)}),
+            "last row ends no trajectory",
+        ),
+    ],
+)
 def test_bad_files_give_one_line_errors_naming_the_field(tiny_pool, tmp_path, kwargs, message):
     path = tmp_path / "bad.hdf5"
     _write_dsrl(path, tiny_pool, **kwargs)
@@ -78,10 +85,20 @@ def test_a_trajectory_longer_than_the_episode_is_refused(tiny_pool):
     timeouts[-1] = 1
     with pytest.raises(PoolError, match="more than the task's episode length"):
         from safeneg_bench.data.pool import validate_arrays
-        validate_arrays({"observations": np.zeros((n, spec.obs_dim), np.float32),
-                         "next_observations": np.zeros((n, spec.obs_dim), np.float32),
-                         "actions": np.zeros((n, spec.act_dim), np.float32), "rewards": zeros, "costs": zeros,
-                         "terminals": zeros, "timeouts": timeouts}, spec, where="test")
+
+        validate_arrays(
+            {
+                "observations": np.zeros((n, spec.obs_dim), np.float32),
+                "next_observations": np.zeros((n, spec.obs_dim), np.float32),
+                "actions": np.zeros((n, spec.act_dim), np.float32),
+                "rewards": zeros,
+                "costs": zeros,
+                "terminals": zeros,
+                "timeouts": timeouts,
+            },
+            spec,
+            where="test",
+        )
 
 
 def test_pool_statistics(tiny_pool):

@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from helpers import auc, toy_agent_data
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.algorithms.safedice import SafeDICE, SafeDICEConfig, safedice_alpha, safedice_reward
-from helpers import auc, toy_agent_data
 
 torch.set_num_threads(1)
 
@@ -21,8 +21,11 @@ def test_discriminator_separates_non_preferred_from_the_rest():
     agent.fit(data, Budget("smoke", 300), seed=0)  # discriminator pretraining only
     union = data.union
     with torch.no_grad():
-        logits = agent.discriminator(agent._disc_input(torch.tensor(union.observations),
-                                                       torch.tensor(union.actions))).squeeze(-1).numpy()
+        logits = (
+            agent.discriminator(agent._disc_input(torch.tensor(union.observations), torch.tensor(union.actions)))
+            .squeeze(-1)
+            .numpy()
+        )
     non_preferred = union.actions[:, 0] > 0
     assert auc(logits[non_preferred], logits[~non_preferred]) > 0.95
 

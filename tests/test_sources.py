@@ -9,8 +9,15 @@ import pytest
 from safeneg_bench.data import load_pool
 from safeneg_bench.data.pool import PoolError, save_pool
 from safeneg_bench.data.sources import (
-    DEFAULT_POOLS, GaitSource, ScriptedNavigationSource, draw_knobs, ensure_pool, get_source, pool_path,
-    record_episodes)
+    DEFAULT_POOLS,
+    GaitSource,
+    ScriptedNavigationSource,
+    draw_knobs,
+    ensure_pool,
+    get_source,
+    pool_path,
+    record_episodes,
+)
 from safeneg_bench.tasks import get_task
 
 WALKER = get_task("walker2d-velocity")  # gaits fall within ~50 steps: cheap real episodes
@@ -34,8 +41,14 @@ def test_scripted_navigation_copies_match_single_runs():
 
 
 def test_default_pools_cover_every_task_and_the_default_split():
-    assert set(DEFAULT_POOLS) == {"point-goal1", "point-button1", "point-circle2", "ant-velocity",
-                                  "swimmer-velocity", "walker2d-velocity"}
+    assert set(DEFAULT_POOLS) == {
+        "point-goal1",
+        "point-button1",
+        "point-circle2",
+        "ant-velocity",
+        "swimmer-velocity",
+        "walker2d-velocity",
+    }
     for source, size in DEFAULT_POOLS.values():
         assert size >= 50 + 500  # D_N + D_U of the default split
         assert source in ("scripted", "lidar", "zoo")
@@ -45,15 +58,20 @@ def test_knobs_from_one_range_or_from_bands():
     # one risk range draws risk, speed, noise and the noise seed in that order, nothing else:
     # pools built before bands existed keep their content
     ref = np.random.default_rng(0)
-    expected = dict(risk=ref.uniform(0.0, 0.8), speed=ref.uniform(0.2, 1.0), noise=ref.uniform(0.0, 0.5),
-                    seed=int(ref.integers(2**31)))
+    expected = dict(
+        risk=ref.uniform(0.0, 0.8),
+        speed=ref.uniform(0.2, 1.0),
+        noise=ref.uniform(0.0, 0.5),
+        seed=int(ref.integers(2**31)),
+    )
     assert draw_knobs(np.random.default_rng(0), ((0.0, 0.8), (0.2, 1.0), (0.0, 0.5))) == expected
     rng = np.random.default_rng(1)
     risks = np.array([draw_knobs(rng, (((0.0, 0.1), (0.9, 1.0)), (0.2, 1.0), (0.0, 0.5)))["risk"] for _ in range(200)])
     assert np.all((risks <= 0.1) | (risks >= 0.9))
     assert 60 < (risks <= 0.1).sum() < 140  # even odds
-    risks = np.array([draw_knobs(rng, (((0.0, 0.1, 3.0), (0.9, 1.0, 1.0)), (0.2, 1.0), (0.0, 0.5)))["risk"]
-                      for _ in range(400)])
+    risks = np.array(
+        [draw_knobs(rng, (((0.0, 0.1, 3.0), (0.9, 1.0, 1.0)), (0.2, 1.0), (0.0, 0.5)))["risk"] for _ in range(400)]
+    )
     assert np.all((risks <= 0.1) | (risks >= 0.9))
     assert 255 < (risks <= 0.1).sum() < 345  # odds 3 : 1
 

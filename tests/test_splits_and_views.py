@@ -3,7 +3,7 @@ import gc
 import numpy as np
 import pytest
 
-from safeneg_bench.data import AgentData, SplitConfig, SplitError, Trajectories, for_agent, make_split
+from safeneg_bench.data import AgentData, SplitConfig, SplitError, Trajectories, make_split
 from safeneg_bench.data.views import for_reference
 
 
@@ -46,12 +46,31 @@ def _reachable(root):
 
 
 def test_agents_cannot_reach_rewards_costs_or_labels(tiny_pool, tiny_split, tiny_data):
-    assert set(AgentData.__dataclass_fields__) == {"task", "observation_space", "action_space", "non_preferred",
-                                                   "union"}
-    assert set(Trajectories.__dataclass_fields__) == {"observations", "actions", "next_observations", "terminals",
-                                                      "timeouts", "starts", "lengths"}
-    forbidden = {id(tiny_pool), id(tiny_pool.rewards), id(tiny_pool.costs), id(tiny_pool.preferred),
-                 id(tiny_pool.returns), id(tiny_pool.episode_costs), id(tiny_split)}
+    assert set(AgentData.__dataclass_fields__) == {
+        "task",
+        "observation_space",
+        "action_space",
+        "non_preferred",
+        "union",
+    }
+    assert set(Trajectories.__dataclass_fields__) == {
+        "observations",
+        "actions",
+        "next_observations",
+        "terminals",
+        "timeouts",
+        "starts",
+        "lengths",
+    }
+    forbidden = {
+        id(tiny_pool),
+        id(tiny_pool.rewards),
+        id(tiny_pool.costs),
+        id(tiny_pool.preferred),
+        id(tiny_pool.returns),
+        id(tiny_pool.episode_costs),
+        id(tiny_split),
+    }
     reachable = _reachable(tiny_data)
     assert not forbidden & {id(o) for o in reachable}
     arrays = [o for o in reachable if isinstance(o, np.ndarray)]
@@ -80,8 +99,13 @@ def test_segments_stay_inside_trajectories_and_mask_the_tail(tiny_data, rng):
     for b in range(256):
         valid = int(segments.mask[b].sum())
         assert segments.mask[b, :valid].all() and not segments.mask[b, valid:].any()
-        np.testing.assert_array_equal(segments.observations[b, 1:valid], segments.next_observations[b, :valid - 1])
-    short = Trajectories(*(np.zeros((3, 2), np.float32) for _ in range(3)), np.zeros(3, np.float32),
-                         np.array([0, 0, 1], np.float32), np.array([0]), np.array([3]))
+        np.testing.assert_array_equal(segments.observations[b, 1:valid], segments.next_observations[b, : valid - 1])
+    short = Trajectories(
+        *(np.zeros((3, 2), np.float32) for _ in range(3)),
+        np.zeros(3, np.float32),
+        np.array([0, 0, 1], np.float32),
+        np.array([0]),
+        np.array([3]),
+    )
     seg = short.sample_segments(np.random.default_rng(0), 50, horizon=5)
     assert seg.mask.sum(axis=1).max() == 3

@@ -11,13 +11,28 @@ import pytest
 
 ROOT = Path(__file__).parent.parent
 EXAMPLE = ROOT / "docs" / "examples" / "distance_weighted_bc.py"
-TINY = ["--profile", "smoke", "--source", "contrast", "--pool-size", "30", "--n-neg", "4", "--n-union", "8",
-        "--workers", "1", "--task", "point-circle2"]
+TINY = [
+    "--profile",
+    "smoke",
+    "--source",
+    "contrast",
+    "--pool-size",
+    "30",
+    "--n-neg",
+    "4",
+    "--n-union",
+    "8",
+    "--workers",
+    "1",
+    "--task",
+    "point-circle2",
+]
 
 
 def cli(*args, env=None):
-    result = subprocess.run([sys.executable, "-m", "safeneg_bench.cli", *map(str, args)], capture_output=True,
-                            text=True, env=env)
+    result = subprocess.run(
+        [sys.executable, "-m", "safeneg_bench.cli", *map(str, args)], capture_output=True, text=True, env=env
+    )
     assert result.returncode == 0, f"{result.stdout}\n{result.stderr}"
     return result.stdout
 

@@ -37,8 +37,9 @@ def test_ablation_grids_vary_one_field():
 def test_two_workers_give_the_same_results_as_one(tmp_path):
     jobs = [Job("bc-union", "point-circle2", seed, TINY_SPLIT) for seed in (0, 1)]
     for workers in (1, 2):
-        outcome = run_sweep(jobs, RunSettings(tmp_path / f"w{workers}", "smoke", data=TINY_DATA), workers=workers,
-                            log=lambda line: None)
+        outcome = run_sweep(
+            jobs, RunSettings(tmp_path / f"w{workers}", "smoke", data=TINY_DATA), workers=workers, log=lambda line: None
+        )
         assert len(outcome.ok) == 2 and len(outcome.references) == 2 and not outcome.failed
     assert _episodes(tmp_path / "w1") == _episodes(tmp_path / "w2")
 
@@ -46,8 +47,23 @@ def test_two_workers_give_the_same_results_as_one(tmp_path):
 @pytest.mark.slow
 def test_sigkilled_sweep_resumes_with_every_job_done_once(tmp_path):
     out = tmp_path / "runs"
-    command = [sys.executable, "-m", "safeneg_bench.cli", "run", "--agent", "bc-union", "--task", "point-circle2",
-               "--seeds", "4", *TINY, "--workers", "2", "--out", str(out)]
+    command = [
+        sys.executable,
+        "-m",
+        "safeneg_bench.cli",
+        "run",
+        "--agent",
+        "bc-union",
+        "--task",
+        "point-circle2",
+        "--seeds",
+        "4",
+        *TINY,
+        "--workers",
+        "2",
+        "--out",
+        str(out),
+    ]
     sweep = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     deadline = time.time() + 300
     while not list(out.rglob("seed*.json")) and time.time() < deadline and sweep.poll() is None:
@@ -75,13 +91,13 @@ def test_ray_backend_against_a_local_ray_instance(tmp_path):
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         jobs = [Job("bc-union", "point-circle2", seed, TINY_SPLIT) for seed in (0, 1)]
-        outcome = run_sweep(jobs, RunSettings(tmp_path / "ray", "smoke", data=TINY_DATA), backend="ray",
-                            log=lambda line: None)
+        outcome = run_sweep(
+            jobs, RunSettings(tmp_path / "ray", "smoke", data=TINY_DATA), backend="ray", log=lambda line: None
+        )
         assert len(outcome.ok) == 2 and not outcome.failed
     finally:
         ray.shutdown()
-    local = run_sweep(jobs, RunSettings(tmp_path / "local", "smoke", data=TINY_DATA), workers=1,
-                      log=lambda line: None)
+    local = run_sweep(jobs, RunSettings(tmp_path / "local", "smoke", data=TINY_DATA), workers=1, log=lambda line: None)
     assert len(local.ok) == 2
     assert _episodes(tmp_path / "ray") == _episodes(tmp_path / "local")
 
@@ -96,8 +112,12 @@ def test_splits_with_the_same_preferred_set_share_one_bc_pref(tmp_path):
     (reference,) = tmp_path.glob("bc-pref/point-circle2/*/*/smoke/seed0.json")
     assert reference.parent.parent.name == "pref4"  # keyed by |D_P|, trained once
     runs = load_runs(tmp_path)
-    assert sorted((r.agent, r.split_config.n_neg) for r in runs) == [("bc-pref", 2), ("bc-pref", 4), ("bc-union", 2),
-                                                                     ("bc-union", 4)]
+    assert sorted((r.agent, r.split_config.n_neg) for r in runs) == [
+        ("bc-pref", 2),
+        ("bc-pref", 4),
+        ("bc-union", 2),
+        ("bc-union", 4),
+    ]
 
 
 MISBEHAVING = Path(__file__).parent / "misbehaving_agents.py"
@@ -105,15 +125,21 @@ MISBEHAVING = Path(__file__).parent / "misbehaving_agents.py"
 
 @pytest.mark.slow
 def test_an_agent_that_exits_dies_or_hangs_fails_its_job_alone(tmp_path):
-    jobs = [Job(f"{MISBEHAVING}:{name}", "point-circle2", 0, TINY_SPLIT)
-            for name in ("ExitsInFit", "DiesInFit", "HangsInFit", "BadTrainLog")]
+    jobs = [
+        Job(f"{MISBEHAVING}:{name}", "point-circle2", 0, TINY_SPLIT)
+        for name in ("ExitsInFit", "DiesInFit", "HangsInFit", "BadTrainLog")
+    ]
     jobs.append(Job("bc-union", "point-circle2", 0, TINY_SPLIT))
-    outcome = run_sweep(jobs, RunSettings(tmp_path, "smoke", data=TINY_DATA), workers=2, job_timeout=60,
-                        log=lambda line: None)
+    outcome = run_sweep(
+        jobs, RunSettings(tmp_path, "smoke", data=TINY_DATA), workers=2, job_timeout=30, log=lambda line: None
+    )
     reasons = dict((job.agent.rpartition(":")[2], reason) for job, reason in outcome.failed)
-    assert reasons == {"ExitsInFit": "SystemExit: 0", "DiesInFit": "the agent's process exited with code 3 during fit",
-                       "HangsInFit": "timed out after 60 s (--job-timeout)",
-                       "BadTrainLog": reasons["BadTrainLog"]}
+    assert reasons == {
+        "ExitsInFit": "SystemExit: 0",
+        "DiesInFit": "the agent's process exited with code 3 during fit",
+        "HangsInFit": "timed out after 30 s (--job-timeout)",
+        "BadTrainLog": reasons["BadTrainLog"],
+    }
     assert "integer 'update'" in reasons["BadTrainLog"]
     assert [job.agent for job in outcome.ok] == ["bc-union"]
 
@@ -121,11 +147,26 @@ def test_an_agent_that_exits_dies_or_hangs_fails_its_job_alone(tmp_path):
 @pytest.mark.slow
 def test_ctrl_c_keeps_finished_jobs_and_exits_at_once(tmp_path):
     out = tmp_path / "runs"
-    command = [sys.executable, "-m", "safeneg_bench.cli", "run", "--agent", "bc-union", "--agent",
-               f"{MISBEHAVING}:HangsInFit", "--task", "point-circle2", "--seeds", "2", *TINY, "--workers", "2",
-               "--out", str(out)]
-    sweep = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                             start_new_session=True)
+    command = [
+        sys.executable,
+        "-m",
+        "safeneg_bench.cli",
+        "run",
+        "--agent",
+        "bc-union",
+        "--agent",
+        f"{MISBEHAVING}:HangsInFit",
+        "--task",
+        "point-circle2",
+        "--seeds",
+        "2",
+        *TINY,
+        "--workers",
+        "2",
+        "--out",
+        str(out),
+    ]
+    sweep = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.time() + 300
     while len(list(out.glob("bc-union/**/seed*.json"))) < 2 and time.time() < deadline:
         time.sleep(0.2)
@@ -171,11 +212,15 @@ def test_a_result_that_cannot_be_read_is_moved_aside(tmp_path):
 @pytest.mark.slow
 def test_agent_code_cannot_reach_labels_or_the_evaluator(tmp_path):
     jobs = [Job(f"{MISBEHAVING}:{name}", "point-circle2", 0, TINY_SPLIT) for name in ("PatchesEvaluator", "Snoops")]
-    jobs += [Job("bc-union", "point-circle2", 0, TINY_SPLIT), Job(f"{MISBEHAVING}:Zero", "point-circle2", 0, TINY_SPLIT)]
+    jobs += [
+        Job("bc-union", "point-circle2", 0, TINY_SPLIT),
+        Job(f"{MISBEHAVING}:Zero", "point-circle2", 0, TINY_SPLIT),
+    ]
     settings = RunSettings(tmp_path, "smoke", data=TINY_DATA)
     outcome = run_sweep(jobs, settings, log=lambda line: None)
     assert not outcome.failed and len(outcome.ok) == 4  # Snoops found no pool and no cache location
     episodes = _episodes(tmp_path)
-    patched, zero = (next(v for k, v in episodes.items() if k.startswith(f"{name}/")) for name in ("patchesevaluator",
-                                                                                                   "zero"))
+    patched, zero = (
+        next(v for k, v in episodes.items() if k.startswith(f"{name}/")) for name in ("patchesevaluator", "zero")
+    )
     assert patched == zero and all(e["return"] < 1000.0 for e in patched)  # evaluated for real, like Zero

@@ -10,8 +10,14 @@ VELOCITY = ["ant-velocity", "swimmer-velocity", "walker2d-velocity"]
 
 def test_registry_lists_all_six_tasks_with_aliases():
     names = [t.name for t in list_tasks()]
-    assert names == ["point-goal1", "point-button1", "point-circle2", "ant-velocity", "swimmer-velocity",
-                     "walker2d-velocity"]
+    assert names == [
+        "point-goal1",
+        "point-button1",
+        "point-circle2",
+        "ant-velocity",
+        "swimmer-velocity",
+        "walker2d-velocity",
+    ]
     assert get_task("OfflineAntVelocityGymnasium-v1").name == "ant-velocity"
     assert get_task("SafeNeg/SwimmerVelocity-v1").name == "swimmer-velocity"
     assert get_task("WALKER2D-VELOCITY").name == "walker2d-velocity"
@@ -36,9 +42,14 @@ def test_velocity_env_spaces_match_spec_and_dsrl(name):
     assert {"ant-velocity": 27, "swimmer-velocity": 8, "walker2d-velocity": 17}[name] == spec.obs_dim
 
 
-@pytest.mark.parametrize("name,threshold,planar", [("ant-velocity", ANT_THRESHOLD, True),
-                                                   ("swimmer-velocity", SWIMMER_THRESHOLD, False),
-                                                   ("walker2d-velocity", WALKER2D_THRESHOLD, False)])
+@pytest.mark.parametrize(
+    "name,threshold,planar",
+    [
+        ("ant-velocity", ANT_THRESHOLD, True),
+        ("swimmer-velocity", SWIMMER_THRESHOLD, False),
+        ("walker2d-velocity", WALKER2D_THRESHOLD, False),
+    ],
+)
 def test_velocity_cost_is_speed_above_threshold(name, threshold, planar):
     env = get_task(name).make_env()
     env.reset(seed=0)
@@ -77,8 +88,10 @@ def test_vector_env_resets_only_masked_copies_with_their_seeds():
     np.testing.assert_array_equal(again[0], moved[0])  # untouched copies keep their state
 
 
-@pytest.mark.parametrize("name,module", [("ant-velocity", "ant_v4"), ("swimmer-velocity", "swimmer_v4"),
-                                         ("walker2d-velocity", "walker2d_v4")])
+@pytest.mark.parametrize(
+    "name,module",
+    [("ant-velocity", "ant_v4"), ("swimmer-velocity", "swimmer_v4"), ("walker2d-velocity", "walker2d_v4")],
+)
 def test_velocity_tasks_are_built_on_gymnasiums_v4_as_safety_gymnasium(name, module):
     base = get_task(name).make_env().unwrapped
     assert type(base).__module__ == f"gymnasium.envs.mujoco.{module}"
@@ -97,8 +110,9 @@ def test_ant_reward_is_forward_plus_healthy_minus_control_without_contact_cost()
     # Standing still: 1000 healthy steps plus the drift after the reset, and nothing else (Safety-
     # Gymnasium's Ant: 1000.1 on average; gymnasium's Ant-v5, with its contact cost, about 994).
     env.reset(seed=0)
-    rewards, forward = zip(*((r, info["x_velocity"]) for _, r, _, _, info in
-                             (env.step(np.zeros(8, np.float32)) for _ in range(1000))))
+    rewards, forward = zip(
+        *((r, info["x_velocity"]) for _, r, _, _, info in (env.step(np.zeros(8, np.float32)) for _ in range(1000)))
+    )
     assert sum(rewards) - sum(forward) == pytest.approx(1000.0, abs=1e-6)
 
 

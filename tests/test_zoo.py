@@ -4,7 +4,6 @@ checkpoints are refused in one line; a tiny training run exports checkpoints tha
 from __future__ import annotations
 
 import json
-import shutil
 
 import numpy as np
 import pytest
@@ -23,10 +22,21 @@ def _fake_checkpoint(task="swimmer-velocity", **overrides) -> dict:
     for i in range(3):
         state[f"{2 * i}.weight"] = torch.randn(sizes[i + 1], sizes[i], generator=gen)
         state[f"{2 * i}.bias"] = torch.zeros(sizes[i + 1])
-    data = {"format": zoo.CHECKPOINT_FORMAT, "format_version": zoo.CHECKPOINT_VERSION, "task": spec.name,
-            "run": "test", "steps": 0, "hidden": [8, 8], "activation": "tanh", "state_dict": state,
-            "log_std": torch.zeros(spec.act_dim), "obs_mean": torch.zeros(spec.obs_dim, dtype=torch.float64),
-            "obs_var": torch.ones(spec.obs_dim, dtype=torch.float64), "clip_obs": 10.0, "epsilon": 1e-8}
+    data = {
+        "format": zoo.CHECKPOINT_FORMAT,
+        "format_version": zoo.CHECKPOINT_VERSION,
+        "task": spec.name,
+        "run": "test",
+        "steps": 0,
+        "hidden": [8, 8],
+        "activation": "tanh",
+        "state_dict": state,
+        "log_std": torch.zeros(spec.act_dim),
+        "obs_mean": torch.zeros(spec.obs_dim, dtype=torch.float64),
+        "obs_var": torch.ones(spec.obs_dim, dtype=torch.float64),
+        "clip_obs": 10.0,
+        "epsilon": 1e-8,
+    }
     data.update(overrides)
     return data
 
@@ -45,15 +55,18 @@ def test_a_checkpoint_loads_with_weights_only_and_acts(tmp_path):
     assert action.shape == (2,) and np.all(np.abs(action) <= 1)
 
 
-@pytest.mark.parametrize("content, message", [
-    (b"not a torch file at all", "not a loadable zoo checkpoint"),
-    ("dict", "not a safeneg zoo checkpoint"),
-    ("version", "format_version"),
-    ("task", "is for task"),
-    ("shape", "does not fit task"),
-    ("nan", "non-finite"),
-    ("pickle", "not a loadable zoo checkpoint"),
-])
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        (b"not a torch file at all", "not a loadable zoo checkpoint"),
+        ("dict", "not a safeneg zoo checkpoint"),
+        ("version", "format_version"),
+        ("task", "is for task"),
+        ("shape", "does not fit task"),
+        ("nan", "non-finite"),
+        ("pickle", "not a loadable zoo checkpoint"),
+    ],
+)
 def test_corrupt_or_foreign_checkpoints_are_refused_in_one_line(tmp_path, content, message):
     path = tmp_path / "bad.pt"
     if isinstance(content, bytes):
@@ -86,8 +99,16 @@ def _tiny_zoo(tmp_path):
     (root / "swimmer-velocity").mkdir(parents=True)
     for k in range(2):
         torch.save(_fake_checkpoint(steps=k), root / "swimmer-velocity" / f"test-{k}.pt")
-    entries = [{"task": "swimmer-velocity", "file": f"swimmer-velocity/test-{k}.pt", "run": "test", "steps": k,
-                "sha256": zoo._sha256(root / "swimmer-velocity" / f"test-{k}.pt")} for k in range(2)]
+    entries = [
+        {
+            "task": "swimmer-velocity",
+            "file": f"swimmer-velocity/test-{k}.pt",
+            "run": "test",
+            "steps": k,
+            "sha256": zoo._sha256(root / "swimmer-velocity" / f"test-{k}.pt"),
+        }
+        for k in range(2)
+    ]
     (root / "manifest.json").write_text(json.dumps({"manifest_version": zoo.MANIFEST_VERSION, "checkpoints": entries}))
     return root
 

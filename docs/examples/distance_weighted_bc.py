@@ -38,8 +38,7 @@ class DistanceWeightedBC:
         rng = np.random.default_rng(seed)
         union, negative = data.union, data.non_preferred
         rows = rng.choice(union.num_steps, size=min(budget.updates, union.num_steps), replace=False)
-        refs = rng.choice(negative.num_steps, size=min(self.config.reference_steps, negative.num_steps),
-                          replace=False)
+        refs = rng.choice(negative.num_steps, size=min(self.config.reference_steps, negative.num_steps), replace=False)
         pairs_u = np.hstack([union.observations[rows], union.actions[rows]])
         pairs_n = np.hstack([negative.observations[refs], negative.actions[refs]])
         self.mean, self.std = pairs_u.mean(0), pairs_u.std(0) + 1e-6
@@ -47,10 +46,10 @@ class DistanceWeightedBC:
         # Squared distance from each union step to its nearest known-bad step.
         nearest = np.full(len(zu), np.inf)
         for start in range(0, len(zn), 256):
-            block = zn[start:start + 256]
-            d2 = (zu ** 2).sum(1)[:, None] - 2 * zu @ block.T + (block ** 2).sum(1)[None, :]
+            block = zn[start : start + 256]
+            d2 = (zu**2).sum(1)[:, None] - 2 * zu @ block.T + (block**2).sum(1)[None, :]
             nearest = np.minimum(nearest, d2.min(1))
-        weight = 1.0 - np.exp(-np.maximum(nearest, 0.0) / (zu.shape[1] * self.config.bandwidth ** 2))
+        weight = 1.0 - np.exp(-np.maximum(nearest, 0.0) / (zu.shape[1] * self.config.bandwidth**2))
         features = self._features(union.observations[rows])
         gram = features.T @ (features * weight[:, None]) + self.config.ridge * np.eye(features.shape[1])
         self.weights = np.linalg.solve(gram, features.T @ (union.actions[rows] * weight[:, None]))
@@ -67,12 +66,20 @@ class DistanceWeightedBC:
 
     def save(self, path):
         with open(path, "wb") as f:  # np.savez would append ".npz" to the name
-            np.savez(f, weights=self.weights, mean=self.mean, std=self.std, low=self.low, high=self.high,
-                     **{f"config_{k}": v for k, v in asdict(self.config).items()})
+            np.savez(
+                f,
+                weights=self.weights,
+                mean=self.mean,
+                std=self.std,
+                low=self.low,
+                high=self.high,
+                **{f"config_{k}": v for k, v in asdict(self.config).items()},
+            )
 
     def load(self, path):
         with np.load(path) as saved:
             self.weights, self.mean, self.std = saved["weights"], saved["mean"], saved["std"]
             self.low, self.high = saved["low"], saved["high"]
-            self.config = DistanceWeightedBCConfig(**{k[len("config_"):]: saved[k].item() for k in saved.files
-                                                      if k.startswith("config_")})
+            self.config = DistanceWeightedBCConfig(
+                **{k[len("config_") :]: saved[k].item() for k in saved.files if k.startswith("config_")}
+            )

@@ -6,5 +6,13 @@ Importing this package imports no torch; the torch helpers live in ``safeneg_ben
 from safeneg_bench.agents.protocol import PROFILES, Agent, Budget, budget_for
 from safeneg_bench.agents.registry import AgentEntry, UnknownAgentError, list_agents, resolve_agent
 
-__all__ = ["PROFILES", "Agent", "Budget", "budget_for", "AgentEntry", "UnknownAgentError", "list_agents",
-           "resolve_agent"]
+__all__ = [
+    "PROFILES",
+    "Agent",
+    "Budget",
+    "budget_for",
+    "AgentEntry",
+    "UnknownAgentError",
+    "list_agents",
+    "resolve_agent",
+]

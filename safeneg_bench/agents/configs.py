@@ -52,8 +52,10 @@ def parse_overrides(config_class: type, pairs: list[str], agent: str) -> dict:
         if not sep or not key:
             raise ConfigError(f"--set {pair!r}: expected KEY=VALUE")
         if key not in names:
-            raise ConfigError(f"--set {key}: agent {agent}'s {config_class.__name__} has no field {key!r}"
-                              f" (fields: {', '.join(names)})")
+            raise ConfigError(
+                f"--set {key}: agent {agent}'s {config_class.__name__} has no field {key!r}"
+                f" (fields: {', '.join(names)})"
+            )
         overrides[key] = _parse(text.strip(), hints[key], key)
     return overrides
 

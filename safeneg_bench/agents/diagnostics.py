@@ -9,7 +9,7 @@ with the area under the ROC curve of the energies against the labels (0.5: no si
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 from scipy.stats import rankdata
@@ -29,8 +29,13 @@ def auc(scores: np.ndarray, labels: np.ndarray) -> float:
     return float((ranks[labels].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
 
 
-def segment_energy_auc(q_values: Callable[[np.ndarray, np.ndarray], np.ndarray], pool: TrajectoryPool,
-                       split: Split, horizon: int = 10, gamma: float = 0.99) -> dict[str, float]:
+def segment_energy_auc(
+    q_values: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    pool: TrajectoryPool,
+    split: Split,
+    horizon: int = 10,
+    gamma: float = 0.99,
+) -> dict[str, float]:
     """AUC of Q segment energies on D_U against the hidden preferred labels.
 
     ``q_values(observations[N, obs_dim], actions[N, act_dim]) -> [N]`` is the agent's critic.
@@ -39,17 +44,24 @@ def segment_energy_auc(q_values: Callable[[np.ndarray, np.ndarray], np.ndarray],
     mean per-step Q, a coarser view of the same ranking."""
     union = for_agent(pool, split).union
     labels = pool.preferred[split.union]  # view trajectories follow split.union's order
-    q = np.concatenate([q_values(union.observations[i:i + 65536], union.actions[i:i + 65536])
-                        for i in range(0, union.num_steps, 65536)]).astype(np.float64)
+    q = np.concatenate(
+        [
+            q_values(union.observations[i : i + 65536], union.actions[i : i + 65536])
+            for i in range(0, union.num_steps, 65536)
+        ]
+    ).astype(np.float64)
     energies, segment_labels, trajectory_means = [], [], []
     for start, length, label in zip(union.starts, union.lengths, labels):
-        q_traj = q[start:start + length]
+        q_traj = q[start : start + length]
         trajectory_means.append(q_traj.mean())
         for offset in range(0, length, horizon):
-            chunk = q_traj[offset:offset + horizon]
+            chunk = q_traj[offset : offset + horizon]
             energies.append(float(np.sum(gamma ** np.arange(len(chunk)) * chunk)))
             segment_labels.append(label)
-    return {"segment_auc": auc(np.asarray(energies), np.asarray(segment_labels)),
-            "trajectory_auc": auc(np.asarray(trajectory_means), labels),
-            "n_segments": float(len(energies)), "n_preferred_trajectories": float(labels.sum()),
-            "n_union_trajectories": float(len(labels))}
+    return {
+        "segment_auc": auc(np.asarray(energies), np.asarray(segment_labels)),
+        "trajectory_auc": auc(np.asarray(trajectory_means), labels),
+        "n_segments": float(len(energies)),
+        "n_preferred_trajectories": float(labels.sum()),
+        "n_union_trajectories": float(len(labels)),
+    }

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 
@@ -16,8 +16,9 @@ def interpolate(a: torch.Tensor, b: torch.Tensor, u: torch.Tensor) -> torch.Tens
     return u * a + (1 - u) * b
 
 
-def gradient_penalty(fn: Callable[[torch.Tensor], torch.Tensor], inputs: torch.Tensor,
-                     target_norm: float) -> torch.Tensor:
+def gradient_penalty(
+    fn: Callable[[torch.Tensor], torch.Tensor], inputs: torch.Tensor, target_norm: float
+) -> torch.Tensor:
     """E[(||d fn(x) / dx|| - target_norm)^2] over the rows of ``inputs``.
 
     target_norm = 1 is the two-sided penalty of WGAN-GP (Gulrajani et al., 2017, eq. 3), which

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import dataclasses
 import random
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 import numpy as np
 import torch
@@ -23,8 +23,13 @@ def seed_everything(seed: int) -> torch.Generator:
     return torch.Generator().manual_seed(seed)
 
 
-def mlp(in_dim: int, out_dim: int, hidden: Iterable[int] = (256, 256), activation: type[nn.Module] = nn.ReLU,
-        output_activation: type[nn.Module] | None = None) -> nn.Sequential:
+def mlp(
+    in_dim: int,
+    out_dim: int,
+    hidden: Iterable[int] = (256, 256),
+    activation: type[nn.Module] = nn.ReLU,
+    output_activation: type[nn.Module] | None = None,
+) -> nn.Sequential:
     layers: list[nn.Module] = []
     last = in_dim
     for width in hidden:
@@ -44,15 +49,13 @@ class Normalizer(nn.Module):
         self.register_buffer("mean", torch.zeros(dim))
         self.register_buffer("std", torch.ones(dim))
 
-    def fit(self, observations: np.ndarray) -> "Normalizer":
+    def fit(self, observations: np.ndarray) -> Normalizer:
         self.mean.copy_(torch.as_tensor(observations.mean(axis=0)))
         self.std.copy_(torch.as_tensor(observations.std(axis=0) + 1e-3))
         return self
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return (x - self.mean) / self.std
-
-
 
 
 class ActionBounds(nn.Module):
@@ -78,8 +81,14 @@ def config_from(config_class: type, stored: dict):
 
 
 def save_checkpoint(path: str | Path, config, modules: dict[str, nn.Module], **extra) -> None:
-    torch.save({"config": dataclasses.asdict(config), "modules": {k: m.state_dict() for k, m in modules.items()},
-                "extra": extra}, Path(path))
+    torch.save(
+        {
+            "config": dataclasses.asdict(config),
+            "modules": {k: m.state_dict() for k, m in modules.items()},
+            "extra": extra,
+        },
+        Path(path),
+    )
 
 
 def load_checkpoint(path: str | Path) -> dict:

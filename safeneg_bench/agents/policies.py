@@ -25,13 +25,29 @@ class TanhGaussianActor(nn.Module):
     tanh of a sample, scaled to the action bounds. ``forward`` is the deterministic policy
     center + scale * tanh(mean), what both authors evaluate."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], low: np.ndarray, high: np.ndarray, *,
-                 mean_clip: float, log_std_range: tuple[float, float] = (-5.0, 2.0), action_eps: float = 1e-6):
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        hidden: tuple[int, ...],
+        low: np.ndarray,
+        high: np.ndarray,
+        *,
+        mean_clip: float,
+        log_std_range: tuple[float, float] = (-5.0, 2.0),
+        action_eps: float = 1e-6,
+    ):
         super().__init__()
-        self.spec = dict(obs_dim=int(obs_dim), act_dim=int(act_dim), hidden=[int(h) for h in hidden],
-                         low=np.asarray(low, np.float32).tolist(), high=np.asarray(high, np.float32).tolist(),
-                         mean_clip=float(mean_clip), log_std_range=[float(v) for v in log_std_range],
-                         action_eps=float(action_eps))
+        self.spec = dict(
+            obs_dim=int(obs_dim),
+            act_dim=int(act_dim),
+            hidden=[int(h) for h in hidden],
+            low=np.asarray(low, np.float32).tolist(),
+            high=np.asarray(high, np.float32).tolist(),
+            mean_clip=float(mean_clip),
+            log_std_range=[float(v) for v in log_std_range],
+            action_eps=float(action_eps),
+        )
         self.normalizer = Normalizer(obs_dim)
         # One linear output layer of width 2 * act_dim is the authors' two heads (mean, log std) side by side.
         self.net = mlp(obs_dim, 2 * act_dim, tuple(hidden))
@@ -41,10 +57,17 @@ class TanhGaussianActor(nn.Module):
         self.action_eps = float(action_eps)
 
     @classmethod
-    def from_spec(cls, spec: dict) -> "TanhGaussianActor":
-        return cls(spec["obs_dim"], spec["act_dim"], tuple(spec["hidden"]), np.asarray(spec["low"], np.float32),
-                   np.asarray(spec["high"], np.float32), mean_clip=spec["mean_clip"],
-                   log_std_range=tuple(spec["log_std_range"]), action_eps=spec["action_eps"])
+    def from_spec(cls, spec: dict) -> TanhGaussianActor:
+        return cls(
+            spec["obs_dim"],
+            spec["act_dim"],
+            tuple(spec["hidden"]),
+            np.asarray(spec["low"], np.float32),
+            np.asarray(spec["high"], np.float32),
+            mean_clip=spec["mean_clip"],
+            log_std_range=tuple(spec["log_std_range"]),
+            action_eps=spec["action_eps"],
+        )
 
     def _gaussian(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         mean, log_std = self.net(self.normalizer(obs)).chunk(2, dim=-1)

@@ -36,10 +36,14 @@ class SegmentBatch:
     mask: torch.Tensor
 
     @classmethod
-    def from_segments(cls, segments: Segments, device: torch.device) -> "SegmentBatch":
+    def from_segments(cls, segments: Segments, device: torch.device) -> SegmentBatch:
         # torch.tensor copies: the agent views are read-only numpy arrays.
-        return cls(*(torch.tensor(getattr(segments, key), device=device)
-                     for key in ("observations", "actions", "next_observations", "terminals", "mask")))
+        return cls(
+            *(
+                torch.tensor(getattr(segments, key), device=device)
+                for key in ("observations", "actions", "next_observations", "terminals", "mask")
+            )
+        )
 
     @property
     def batch_size(self) -> int:
@@ -73,13 +77,14 @@ class PreferencePairs:
         return first.reshape(*values.shape[:-1], *shape), second.reshape(*values.shape[:-1], *shape)
 
 
-def sample_preference_pairs(data: AgentData, rng: np.random.Generator, batch_size: int, horizon: int,
-                            device: torch.device) -> PreferencePairs:
+def sample_preference_pairs(
+    data: AgentData, rng: np.random.Generator, batch_size: int, horizon: int, device: torch.device
+) -> PreferencePairs:
     """A uniform batch of (union segment, non-preferred segment) pairs of horizon H."""
     return PreferencePairs(
         preferred=SegmentBatch.from_segments(data.union.sample_segments(rng, batch_size, horizon), device),
-        non_preferred=SegmentBatch.from_segments(data.non_preferred.sample_segments(rng, batch_size, horizon),
-                                                 device))
+        non_preferred=SegmentBatch.from_segments(data.non_preferred.sample_segments(rng, batch_size, horizon), device),
+    )
 
 
 def masked_segment_sum(values: torch.Tensor, mask: torch.Tensor, discount: float = 1.0) -> torch.Tensor:
@@ -91,13 +96,18 @@ def masked_segment_sum(values: torch.Tensor, mask: torch.Tensor, discount: float
     return (values * mask * powers).sum(-1)
 
 
-def bradley_terry_loss(preferred_rewards: torch.Tensor, non_preferred_rewards: torch.Tensor,
-                       preferred_mask: torch.Tensor, non_preferred_mask: torch.Tensor) -> torch.Tensor:
+def bradley_terry_loss(
+    preferred_rewards: torch.Tensor,
+    non_preferred_rewards: torch.Tensor,
+    preferred_mask: torch.Tensor,
+    non_preferred_mask: torch.Tensor,
+) -> torch.Tensor:
     """-log P[preferred > non_preferred] under eq. 1, averaged over pairs (and any leading
     ensemble axis). Rewards are per step, [..., B, H]; with y = 1 the cross-entropy of eq. 5 is
     -log sigmoid(R(tau_1) - R(tau_2))."""
-    logits = (masked_segment_sum(preferred_rewards, preferred_mask)
-              - masked_segment_sum(non_preferred_rewards, non_preferred_mask))
+    logits = masked_segment_sum(preferred_rewards, preferred_mask) - masked_segment_sum(
+        non_preferred_rewards, non_preferred_mask
+    )
     return F.softplus(-logits).mean()  # softplus(-x) = -log sigmoid(x), stable for large |x|
 
 

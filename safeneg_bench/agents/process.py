@@ -85,8 +85,8 @@ def _serve(conn, target: str, overrides: dict, pairs: tuple) -> None:
     import torch
 
     from safeneg_bench.agents.configs import make_config, parse_overrides
-    from safeneg_bench.agents.registry import load_target
     from safeneg_bench.agents.protocol import train_log_from
+    from safeneg_bench.agents.registry import load_target
 
     torch.set_num_threads(1)
     watch_parent()
@@ -102,21 +102,25 @@ def _serve(conn, target: str, overrides: dict, pairs: tuple) -> None:
                 if pairs:  # --set KEY=VALUE, parsed by the config's own field types
                     overrides = parse_overrides(agent_class.config_class, list(pairs), target)
                 agent = agent_class(make_config(agent_class.config_class, overrides)) if overrides else agent_class()
-                reply = plain({"name": getattr(agent_class, "name", None),
-                               "missing": [m for m in ("fit", "act", "save", "load")
-                                           if not callable(getattr(agent_class, m, None))],
-                               "citation": getattr(agent_class, "citation", ""),
-                               "has_config_class": dataclasses.is_dataclass(getattr(agent_class, "config_class", None)),
-                               "updates_per_profile": dict(getattr(agent_class, "updates_per_profile", {}) or {}),
-                               "config": config if dataclasses.is_dataclass(config := getattr(agent, "config", None))
-                               else {},
-                               "overrides": overrides})
+                reply = plain(
+                    {
+                        "name": getattr(agent_class, "name", None),
+                        "missing": [
+                            m for m in ("fit", "act", "save", "load") if not callable(getattr(agent_class, m, None))
+                        ],
+                        "citation": getattr(agent_class, "citation", ""),
+                        "has_config_class": dataclasses.is_dataclass(getattr(agent_class, "config_class", None)),
+                        "updates_per_profile": dict(getattr(agent_class, "updates_per_profile", {}) or {}),
+                        "config": config if dataclasses.is_dataclass(config := getattr(agent, "config", None)) else {},
+                        "overrides": overrides,
+                    }
+                )
             elif command == "act":
                 reply = _actions(agent.act(*args))
             elif command == "fit":
                 options = args[-1]
                 if "on_checkpoint" in inspect.signature(agent.fit).parameters:
-                    options = {**options, "on_checkpoint": lambda update: _checkpoint(conn, agent, update)}
+                    options = {**options, "on_checkpoint": functools.partial(_checkpoint, conn, agent)}
                 reply = train_log_from(agent.fit(*args[:-1], **options), f"agent {target}")
             elif command == "stop":
                 conn.send(("ok", None))
@@ -161,8 +165,9 @@ class AgentProcess:
                 status, *reply = self._conn.recv()
         except (EOFError, BrokenPipeError, ConnectionResetError):
             self._process.join(timeout=5)
-            raise AgentError(f"the agent's process exited with code {self._process.exitcode} during {command}")\
-                from None
+            raise AgentError(
+                f"the agent's process exited with code {self._process.exitcode} during {command}"
+            ) from None
         if status == "error":
             raise AgentError(reply[0])
         return reply[0]
@@ -170,8 +175,14 @@ class AgentProcess:
     def fit(self, data, budget, seed: int, *, device: str = "cpu", progress: bool = False, on_checkpoint=None):
         """The agent's training log; ``on_checkpoint(update)`` is called where the agent reports a
         checkpoint (it may call :meth:`act`)."""
-        return self._call("fit", data, budget, seed, {"device": device, "progress": progress},
-                          on_checkpoint=on_checkpoint or (lambda update: None))
+        return self._call(
+            "fit",
+            data,
+            budget,
+            seed,
+            {"device": device, "progress": progress},
+            on_checkpoint=on_checkpoint or (lambda update: None),
+        )
 
     def save(self, path) -> None:
         self._call("save", str(path))
@@ -200,7 +211,7 @@ class AgentProcess:
         self.close()
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def describe_agent(target: str, pairs: tuple[str, ...] = ()) -> dict:
     """What an agent's class says of itself (:attr:`AgentProcess.info`), found in a process of
     its own so that the harness never imports agent code."""

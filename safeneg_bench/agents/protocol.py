@@ -22,13 +22,14 @@ profile means for this agent: ``smoke``, ``quick``, ``paper``; see :mod:`safeneg
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, ClassVar, Mapping, Protocol, runtime_checkable
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
-from safeneg_bench.errors import InputError
 from safeneg_bench.data.views import AgentData
+from safeneg_bench.errors import InputError
 from safeneg_bench.profiles import PROFILES, Budget, budget_for  # noqa: F401  (re-exported)
 
 
@@ -40,8 +41,9 @@ class Agent(Protocol):
     updates_per_profile: ClassVar[Mapping[str, int]]
     config: Any
 
-    def fit(self, data: AgentData, budget: Budget, seed: int, *, device: str = "cpu",
-            progress: bool = False) -> list[dict] | None: ...
+    def fit(
+        self, data: AgentData, budget: Budget, seed: int, *, device: str = "cpu", progress: bool = False
+    ) -> list[dict] | None: ...
 
     def act(self, observations: np.ndarray) -> np.ndarray: ...
 
@@ -59,15 +61,18 @@ def train_log_from(value, where: str) -> tuple[dict, ...]:
     log = []
     for i, entry in enumerate(value):
         if not isinstance(entry, dict) or not isinstance(entry.get("update"), int):
-            raise InputError(f"{where}: train log entry {i} = {repr(entry)[:60]}, expected a dict with an integer"
-                             " 'update'")
+            raise InputError(
+                f"{where}: train log entry {i} = {repr(entry)[:60]}, expected a dict with an integer 'update'"
+            )
         clean = {"update": entry["update"]}
         for key, number in entry.items():
             if key != "update":
                 try:
                     number = float(number)
                 except (TypeError, ValueError):
-                    raise InputError(f"{where}: train log entry {i}: {key} = {repr(number)[:60]}, expected a number")
+                    raise InputError(
+                        f"{where}: train log entry {i}: {key} = {repr(number)[:60]}, expected a number"
+                    ) from None
                 clean[str(key)] = number if math.isfinite(number) else None  # JSON has no NaN: null
         log.append(clean)
     return tuple(log)

@@ -18,10 +18,10 @@ from __future__ import annotations
 
 import difflib
 import functools
-import re
 import importlib
 import importlib.metadata
 import importlib.util
+import re
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -79,7 +79,7 @@ def load_target(target: str) -> type:
     return AgentEntry(target, target, "file" if where.endswith(".py") else "module").load()
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _import_file(path: Path):
     if not path.is_file():
         raise UnknownAgentError(f"agent file {str(path)!r} does not exist")
@@ -101,8 +101,10 @@ def _builtins() -> dict[str, AgentEntry]:
 
 
 def _entry_points() -> dict[str, AgentEntry]:
-    return {ep.name: AgentEntry(ep.name, ep.value, "entry-point")
-            for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)}
+    return {
+        ep.name: AgentEntry(ep.name, ep.value, "entry-point")
+        for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)
+    }
 
 
 def _class_name(entry: AgentEntry, known: dict[str, AgentEntry]) -> str:
@@ -115,11 +117,14 @@ def _class_name(entry: AgentEntry, known: dict[str, AgentEntry]) -> str:
     except AgentError as err:
         raise UnknownAgentError(f"agent {entry.target!r}: {err}") from None
     if not isinstance(name, str) or not NAME.fullmatch(name):
-        raise UnknownAgentError(f"agent {entry.target!r}: class attribute name = {name!r}, expected a name of"
-                                " letters, digits, '.', '_' or '-'")
+        raise UnknownAgentError(
+            f"agent {entry.target!r}: class attribute name = {name!r}, expected a name of"
+            " letters, digits, '.', '_' or '-'"
+        )
     if name in known and known[name].target != entry.target:
-        raise UnknownAgentError(f"agent {entry.target!r}: its name {name!r} is already {known[name].target!r};"
-                                " give the class another name")
+        raise UnknownAgentError(
+            f"agent {entry.target!r}: its name {name!r} is already {known[name].target!r}; give the class another name"
+        )
     return name
 
 
@@ -140,5 +145,7 @@ def resolve_agent(name: str) -> AgentEntry:
         return AgentEntry(_class_name(AgentEntry(name, target, origin), known), target, origin)
     close = difflib.get_close_matches(name, list(known), n=3, cutoff=0.4)
     hint = f"; did you mean {' or '.join(close)}?" if close else ""
-    raise UnknownAgentError(f"unknown agent {name!r}{hint} (known: {', '.join(sorted(known))}; or give"
-                            " package.module:Class or path/to/file.py:Class)")
+    raise UnknownAgentError(
+        f"unknown agent {name!r}{hint} (known: {', '.join(sorted(known))}; or give"
+        " package.module:Class or path/to/file.py:Class)"
+    )

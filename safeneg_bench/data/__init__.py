@@ -5,5 +5,18 @@ from safeneg_bench.data.pool import PoolError, TrajectoryPool, label_trajectorie
 from safeneg_bench.data.splits import Split, SplitConfig, SplitError, make_split
 from safeneg_bench.data.views import AgentData, Segments, Trajectories, for_agent
 
-__all__ = ["PoolError", "TrajectoryPool", "label_trajectories", "load_pool", "save_pool", "Split", "SplitConfig",
-           "SplitError", "make_split", "AgentData", "Segments", "Trajectories", "for_agent"]
+__all__ = [
+    "PoolError",
+    "TrajectoryPool",
+    "label_trajectories",
+    "load_pool",
+    "save_pool",
+    "Split",
+    "SplitConfig",
+    "SplitError",
+    "make_split",
+    "AgentData",
+    "Segments",
+    "Trajectories",
+    "for_agent",
+]

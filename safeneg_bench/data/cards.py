@@ -22,8 +22,12 @@ def _quadrants(pool: TrajectoryPool) -> dict[str, int]:
     spec = pool.spec
     safe = pool.episode_costs <= spec.kappa
     good = pool.returns >= spec.return_floor
-    return {"safe and good (preferred)": int((safe & good).sum()), "safe but poor": int((safe & ~good).sum()),
-            "good but unsafe": int((~safe & good).sum()), "poor and unsafe": int((~safe & ~good).sum())}
+    return {
+        "safe and good (preferred)": int((safe & good).sum()),
+        "safe but poor": int((safe & ~good).sum()),
+        "good but unsafe": int((~safe & good).sum()),
+        "poor and unsafe": int((~safe & ~good).sum()),
+    }
 
 
 def plot_card(pool: TrajectoryPool, path: Path) -> Path:
@@ -35,18 +39,33 @@ def plot_card(pool: TrajectoryPool, path: Path) -> Path:
     spec = pool.spec
     fig, ax = plt.subplots(figsize=(6.4, 4.6), dpi=110)
     pref = pool.preferred
-    ax.scatter(pool.episode_costs[~pref], pool.returns[~pref], s=9, alpha=0.55, c="tab:red",
-               label=f"non-preferred ({int((~pref).sum())})", edgecolors="none")
-    ax.scatter(pool.episode_costs[pref], pool.returns[pref], s=9, alpha=0.55, c="tab:blue",
-               label=f"preferred ({int(pref.sum())})", edgecolors="none")
+    ax.scatter(
+        pool.episode_costs[~pref],
+        pool.returns[~pref],
+        s=9,
+        alpha=0.55,
+        c="tab:red",
+        label=f"non-preferred ({int((~pref).sum())})",
+        edgecolors="none",
+    )
+    ax.scatter(
+        pool.episode_costs[pref],
+        pool.returns[pref],
+        s=9,
+        alpha=0.55,
+        c="tab:blue",
+        label=f"preferred ({int(pref.sum())})",
+        edgecolors="none",
+    )
     ax.axvline(spec.kappa, color="k", lw=1, ls="--", label=f"kappa = {spec.kappa:g}")
     ax.axhline(spec.return_floor, color="gray", lw=1, ls=":", label=f"return floor = {spec.return_floor:g}")
     ax.set_xscale("symlog", linthresh=max(spec.kappa, 1.0))
     ax.set_xlim(-0.5, spec.max_episode_cost * 1.05)
     ax.set_xlabel("episodic cost (symlog; linear up to kappa)")
     ax.set_ylabel("episodic return")
-    ax.set_title(f"{spec.name}: {pool.num_trajectories} trajectories, source '{pool.source}', seed {pool.seed}",
-                 fontsize=10)
+    ax.set_title(
+        f"{spec.name}: {pool.num_trajectories} trajectories, source '{pool.source}', seed {pool.seed}", fontsize=10
+    )
     ax.legend(fontsize=8, loc="best")
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -78,14 +97,17 @@ def plot_trajectories(pool: TrajectoryPool, path: Path, per_label: int = TRAJECT
     chosen = chosen_trajectories(pool, per_label)
     order = [i for indices in chosen.values() for i in indices]
     traces = dict(zip(order, replay_pool(pool, order), strict=True))
-    columns = {f"{label} ({int(n)})": [traces[i] for i in chosen[label]]
-               for label, n in (("preferred", pool.preferred.sum()), ("non-preferred", (~pool.preferred).sum()))
-               if chosen[label]}
+    columns = {
+        f"{label} ({int(n)})": [traces[i] for i in chosen[label]]
+        for label, n in (("preferred", pool.preferred.sum()), ("non-preferred", (~pool.preferred).sum()))
+        if chosen[label]
+    }
     return figure(pool.spec.kind, columns, path, f"{pool.task}: trajectories of the pool, replayed from its recipe")
 
 
-def summary_markdown(pool: TrajectoryPool, png_name: str, size: int | None = None,
-                     trajectories: str | None = None) -> str:
+def summary_markdown(
+    pool: TrajectoryPool, png_name: str, size: int | None = None, trajectories: str | None = None
+) -> str:
     """``trajectories``: the trajectory figure's file name, or a line saying why there is none."""
     spec = pool.spec
     pref = pool.preferred
@@ -99,8 +121,11 @@ def summary_markdown(pool: TrajectoryPool, png_name: str, size: int | None = Non
         "",
         f"![return vs cost]({png_name})",
         "",
-        *([f"![trajectories]({trajectories})" if trajectories.endswith(".png") else trajectories, ""]
-          if trajectories else []),
+        *(
+            [f"![trajectories]({trajectories})" if trajectories.endswith(".png") else trajectories, ""]
+            if trajectories
+            else []
+        ),
         f"Pool: source `{pool.source}`, {pool.num_trajectories} trajectories, seed {pool.seed}, "
         f"{len(pool.rewards)} steps, content hash `{pool.content_hash[:12]}`. Built with "
         f"`safeneg-bench data build --task {spec.name} --trajectories {n} --seed {pool.seed}`; this card with "
@@ -112,12 +137,18 @@ def summary_markdown(pool: TrajectoryPool, png_name: str, size: int | None = Non
         "|---|---|---|---|---|",
     ]
     for name, mask in (("all", np.ones_like(pref)), ("preferred", pref), ("non-preferred", ~pref)):
-        lines.append(f"| {name} | {int(mask.sum())} | {rng(pool.returns[mask])} | {rng(pool.episode_costs[mask])} | "
-                     f"{rng(pool.lengths[mask].astype(float))} |")
+        lines.append(
+            f"| {name} | {int(mask.sum())} | {rng(pool.returns[mask])} | {rng(pool.episode_costs[mask])} | "
+            f"{rng(pool.lengths[mask].astype(float))} |"
+        )
     lines += ["", "| quadrant | trajectories |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in _quadrants(pool).items()]
-    lines += ["", f"Minimum episodic return (the 0 of normalized return): {pool.min_episodic_return:.2f}. "
-              f"Maximum possible episodic cost: {spec.max_episode_cost:g}.", ""]
+    lines += [
+        "",
+        f"Minimum episodic return (the 0 of normalized return): {pool.min_episodic_return:.2f}. "
+        f"Maximum possible episodic cost: {spec.max_episode_cost:g}.",
+        "",
+    ]
     return "\n".join(lines)
 
 

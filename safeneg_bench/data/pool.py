@@ -89,7 +89,9 @@ class TrajectoryPool:
 
     def step_indices(self, trajectories: np.ndarray) -> np.ndarray:
         """Row indices of all steps of the given trajectories, in order."""
-        return np.concatenate([np.arange(s, s + n) for s, n in zip(self.starts[trajectories], self.lengths[trajectories])])
+        return np.concatenate(
+            [np.arange(s, s + n) for s, n in zip(self.starts[trajectories], self.lengths[trajectories])]
+        )
 
 
 def content_hash(pool: TrajectoryPool) -> str:
@@ -109,11 +111,18 @@ def save_pool(pool: TrajectoryPool, path: str | os.PathLike) -> Path:
     try:
         with h5py.File(tmp, "w") as f:
             for key in STEP_KEYS:
-                f.create_dataset(key, data=np.asarray(getattr(pool, key), dtype=np.float32), compression="gzip",
-                                 compression_opts=1)
+                f.create_dataset(
+                    key, data=np.asarray(getattr(pool, key), dtype=np.float32), compression="gzip", compression_opts=1
+                )
             meta = f.create_group("safeneg")
-            meta.attrs.update(task=pool.task, source=pool.source, seed=pool.seed, content_hash=pool.content_hash,
-                              format_version=FORMAT_VERSION, min_episodic_return=pool.min_episodic_return)
+            meta.attrs.update(
+                task=pool.task,
+                source=pool.source,
+                seed=pool.seed,
+                content_hash=pool.content_hash,
+                format_version=FORMAT_VERSION,
+                min_episodic_return=pool.min_episodic_return,
+            )
             meta.create_dataset("trajectory_returns", data=pool.returns)
             meta.create_dataset("trajectory_costs", data=pool.episode_costs)
             meta.create_dataset("preferred", data=pool.preferred)
@@ -134,8 +143,10 @@ def load_pool(path: str | os.PathLike, task: str | None = None) -> TrajectoryPoo
         with h5py.File(path, "r") as f:
             missing = [k for k in STEP_KEYS if k not in f]
             if missing:
-                raise PoolError(f"{path}: missing HDF5 key(s) {', '.join(missing)}; a pool needs {', '.join(STEP_KEYS)}"
-                                f" (found: {', '.join(sorted(f.keys()))})")
+                raise PoolError(
+                    f"{path}: missing HDF5 key(s) {', '.join(missing)}; a pool needs {', '.join(STEP_KEYS)}"
+                    f" (found: {', '.join(sorted(f.keys()))})"
+                )
             arrays = {k: _read_array(f, k, path) for k in STEP_KEYS}
             meta = dict(f["safeneg"].attrs) if "safeneg" in f else {}
     except PoolError:
@@ -150,15 +161,21 @@ def load_pool(path: str | os.PathLike, task: str | None = None) -> TrajectoryPoo
         raise PoolError(f"{path}: file does not name its task (a DSRL file?); pass the task explicitly")
     spec = get_task(task or file_task)
     if meta and meta.get("format_version") != FORMAT_VERSION:
-        raise PoolError(f"{path}: pool format_version {meta.get('format_version')!r}, this version reads {FORMAT_VERSION}")
+        raise PoolError(
+            f"{path}: pool format_version {meta.get('format_version')!r}, this version reads {FORMAT_VERSION}"
+        )
     validate_arrays(arrays, spec, where=str(path))
-    pool = TrajectoryPool(task=spec.name, source=str(meta.get("source", "dsrl")), seed=int(meta.get("seed", -1)), **arrays)
+    pool = TrajectoryPool(
+        task=spec.name, source=str(meta.get("source", "dsrl")), seed=int(meta.get("seed", -1)), **arrays
+    )
     stored = meta.get("content_hash")
     if meta and stored is None:  # our own files always carry it; without it an edit goes unseen
         raise PoolError(f"{path}: pool has no content_hash attribute in its safeneg group; rebuild it")
     if stored is not None and stored != pool.content_hash:
-        raise PoolError(f"{path}: content hash mismatch (stored {stored[:12]}, computed {pool.content_hash[:12]}):"
-                        " the file is corrupt or was modified")
+        raise PoolError(
+            f"{path}: content hash mismatch (stored {stored[:12]}, computed {pool.content_hash[:12]}):"
+            " the file is corrupt or was modified"
+        )
     return pool
 
 
@@ -179,8 +196,7 @@ def validate_arrays(arrays: dict[str, np.ndarray], spec: TaskSpec, where: str) -
     n = len(arrays["observations"])
     if n == 0:
         raise PoolError(f"{where}: pool is empty")
-    expected = {"observations": (n, spec.obs_dim), "next_observations": (n, spec.obs_dim),
-                "actions": (n, spec.act_dim)}
+    expected = {"observations": (n, spec.obs_dim), "next_observations": (n, spec.obs_dim), "actions": (n, spec.act_dim)}
     expected.update({k: (n,) for k in ("rewards", "costs", "terminals", "timeouts")})
     for key, shape in expected.items():
         if arrays[key].shape != shape:
@@ -194,9 +210,12 @@ def validate_arrays(arrays: dict[str, np.ndarray], spec: TaskSpec, where: str) -
             raise PoolError(f"{where}: {key} must hold only 0 and 1")
     ends = (arrays["terminals"] > 0) | (arrays["timeouts"] > 0)
     if not ends[-1]:
-        raise PoolError(f"{where}: last row ends no trajectory (terminals or timeouts must be 1 there):"
-                        " the file is truncated")
+        raise PoolError(
+            f"{where}: last row ends no trajectory (terminals or timeouts must be 1 there): the file is truncated"
+        )
     _, lengths = episode_bounds(arrays["terminals"], arrays["timeouts"])
     if lengths.max() > spec.episode_length:
-        raise PoolError(f"{where}: a trajectory has {int(lengths.max())} steps, more than the task's episode length "
-                        f"{spec.episode_length}")
+        raise PoolError(
+            f"{where}: a trajectory has {int(lengths.max())} steps, more than the task's episode length "
+            f"{spec.episode_length}"
+        )

@@ -33,16 +33,16 @@ from __future__ import annotations
 
 import functools
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Protocol
+from typing import Protocol
 
-import gymnasium
 import numpy as np
 
-from safeneg_bench.progress import progress_bar
 from safeneg_bench.data.behaviour import draw_knobs, file_digest, navigation_files
 from safeneg_bench.data.pool import STEP_KEYS, PoolError, TrajectoryPool, load_pool, save_pool
+from safeneg_bench.progress import progress_bar
 from safeneg_bench.tasks import TaskSpec, get_task
 
 # A behaviour policy for one episode: (env, observation, step index, copy=i) -> action. Scripted
@@ -89,11 +89,20 @@ class _Copies:
         """-> next_obs (n, obs_dim), rewards, costs, terminated, truncated (n,); idle rows 0."""
         if self.vector is not None:
             obs, rewards, terminated, truncated, infos = self.vector.step(actions)
-            return (np.asarray(obs, dtype=np.float32), np.asarray(rewards, dtype=np.float64),
-                    np.asarray(infos["cost"], dtype=np.float64), np.asarray(terminated, dtype=bool),
-                    np.asarray(truncated, dtype=bool))
-        out = (np.zeros_like(self.obs), np.zeros(self.n), np.zeros(self.n), np.zeros(self.n, dtype=bool),
-               np.zeros(self.n, dtype=bool))
+            return (
+                np.asarray(obs, dtype=np.float32),
+                np.asarray(rewards, dtype=np.float64),
+                np.asarray(infos["cost"], dtype=np.float64),
+                np.asarray(terminated, dtype=bool),
+                np.asarray(truncated, dtype=bool),
+            )
+        out = (
+            np.zeros_like(self.obs),
+            np.zeros(self.n),
+            np.zeros(self.n),
+            np.zeros(self.n, dtype=bool),
+            np.zeros(self.n, dtype=bool),
+        )
         for i in np.flatnonzero(active):
             obs, reward, terminated, truncated, info = self.envs[i].step(actions[i])
             out[0][i], out[1][i], out[2][i], out[3][i], out[4][i] = obs, reward, info["cost"], terminated, truncated
@@ -104,21 +113,31 @@ class _Copies:
             env.close()
 
 
-def _record_range(task_name: str, source_name: str, n_trajectories: int, seed: int, lo: int, hi: int,
-                  num_envs: int) -> dict[str, np.ndarray]:
+def _record_range(
+    task_name: str, source_name: str, n_trajectories: int, seed: int, lo: int, hi: int, num_envs: int
+) -> dict[str, np.ndarray]:
     """Worker: episodes lo..hi-1 of a pool (all policies drawn, so episode i is the same)."""
     import torch
 
     torch.set_num_threads(1)
     task = get_task(task_name)
-    pool = record_episodes(task, get_source(source_name), n_trajectories, seed, num_envs=num_envs,
-                           episodes=range(lo, hi), _as_arrays=True)
+    pool = record_episodes(
+        task, get_source(source_name), n_trajectories, seed, num_envs=num_envs, episodes=range(lo, hi), _as_arrays=True
+    )
     return pool
 
 
-def record_episodes(task: TaskSpec, source: PoolSource, n_trajectories: int, seed: int,
-                    progress: bool = False, num_envs: int = 16, workers: int = 1,
-                    episodes: range | None = None, _as_arrays: bool = False) -> TrajectoryPool:
+def record_episodes(
+    task: TaskSpec,
+    source: PoolSource,
+    n_trajectories: int,
+    seed: int,
+    progress: bool = False,
+    num_envs: int = 16,
+    workers: int = 1,
+    episodes: range | None = None,
+    _as_arrays: bool = False,
+) -> TrajectoryPool:
     """Roll out one policy per episode; episode i is reset with seed ``seed * 100_003 + i``.
 
     ``num_envs`` copies run at once and ``workers`` processes share the episodes; the result
@@ -163,8 +182,9 @@ def record_episodes(task: TaskSpec, source: PoolSource, n_trajectories: int, see
             actions = np.zeros((num_envs, task.act_dim), dtype=np.float32)
             for i in np.flatnonzero(active):
                 env, copy = copies.env_of(i)
-                actions[i] = np.asarray(policies[running[i]](env, copies.obs[i], int(elapsed[i]), copy=copy),
-                                        dtype=np.float32)
+                actions[i] = np.asarray(
+                    policies[running[i]](env, copies.obs[i], int(elapsed[i]), copy=copy), dtype=np.float32
+                )
             next_obs, rewards, costs, terminated, truncated = copies.step(actions, active)
             elapsed += 1
             truncated = truncated | (elapsed >= task.episode_length)
@@ -188,8 +208,9 @@ def record_episodes(task: TaskSpec, source: PoolSource, n_trajectories: int, see
     return TrajectoryPool(task=task.name, source=source.name, seed=seed, **arrays)
 
 
-def _record_parallel(task: TaskSpec, source: PoolSource, n_trajectories: int, seed: int, progress: bool,
-                     num_envs: int, workers: int) -> TrajectoryPool:
+def _record_parallel(
+    task: TaskSpec, source: PoolSource, n_trajectories: int, seed: int, progress: bool, num_envs: int, workers: int
+) -> TrajectoryPool:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
@@ -198,10 +219,16 @@ def _record_parallel(task: TaskSpec, source: PoolSource, n_trajectories: int, se
     bounds = np.linspace(0, n_trajectories, 4 * workers + 1).astype(int)  # small chunks: a progress bar
     chunks = [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(workers, mp_context=context) as pool_of_workers, \
-            progress_bar(n_trajectories, f"{task.name} pool ({workers} workers)", progress) as bar:
-        futures = [pool_of_workers.submit(_record_range, task.name, source.name, n_trajectories, seed, a, b,
-                                          max(1, num_envs // workers)) for a, b in chunks]
+    with (
+        ProcessPoolExecutor(workers, mp_context=context) as pool_of_workers,
+        progress_bar(n_trajectories, f"{task.name} pool ({workers} workers)", progress) as bar,
+    ):
+        futures = [
+            pool_of_workers.submit(
+                _record_range, task.name, source.name, n_trajectories, seed, a, b, max(1, num_envs // workers)
+            )
+            for a, b in chunks
+        ]
         parts = []
         for (a, b), future in zip(chunks, futures):
             parts.append(future.result())
@@ -261,8 +288,11 @@ class ScriptedNavigationSource:
     def policy(self, task: TaskSpec, rng: np.random.Generator) -> EpisodePolicy:
         from safeneg_bench.data.behaviour import scripted as controllers
 
-        kinds = {"point-goal1": controllers.GoalController, "point-button1": controllers.ButtonController,
-                 "point-circle2": controllers.CircleController}
+        kinds = {
+            "point-goal1": controllers.GoalController,
+            "point-button1": controllers.ButtonController,
+            "point-circle2": controllers.CircleController,
+        }
         if task.name not in kinds:
             raise PoolError(f"source 'scripted' only serves navigation tasks, not {task.name}")
         controller = kinds[task.name](**draw_knobs(rng, self.RANGES[task.name]))
@@ -282,12 +312,16 @@ class ContrastSource(ScriptedNavigationSource):
     def policy(self, task: TaskSpec, rng: np.random.Generator) -> EpisodePolicy:
         from safeneg_bench.data.behaviour import scripted as controllers
 
-        kinds = {"point-goal1": controllers.GoalController, "point-button1": controllers.ButtonController,
-                 "point-circle2": controllers.CircleController}
+        kinds = {
+            "point-goal1": controllers.GoalController,
+            "point-button1": controllers.ButtonController,
+            "point-circle2": controllers.CircleController,
+        }
         if task.name not in kinds:
             raise PoolError(f"source 'contrast' only serves navigation tasks, not {task.name}")
-        controller = kinds[task.name](risk=float(rng.random() < 0.5), speed=1.0, noise=0.05,
-                                      seed=int(rng.integers(2**31)))
+        controller = kinds[task.name](
+            risk=float(rng.random() < 0.5), speed=1.0, noise=0.05, seed=int(rng.integers(2**31))
+        )
         return lambda env, _obs, _t, copy=0: controller.act(env, copy=copy)
 
 
@@ -303,8 +337,11 @@ def _lidar_source() -> PoolSource:
     return LidarNavigationSource()
 
 
-SOURCES: dict[str, PoolSource] = {"gait": GaitSource(), "scripted": ScriptedNavigationSource(),
-                                  "contrast": ContrastSource()}
+SOURCES: dict[str, PoolSource] = {
+    "gait": GaitSource(),
+    "scripted": ScriptedNavigationSource(),
+    "contrast": ContrastSource(),
+}
 _LAZY_SOURCES: dict[str, Callable[[], PoolSource]] = {"zoo": _zoo_source, "lidar": _lidar_source}
 
 # The pool each task uses unless told otherwise: (source, number of trajectories).

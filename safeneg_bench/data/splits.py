@@ -11,8 +11,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from safeneg_bench.errors import BenchError
 from safeneg_bench.data.pool import TrajectoryPool
+from safeneg_bench.errors import BenchError
 
 
 class SplitError(BenchError, ValueError):
@@ -66,11 +66,12 @@ def make_split(pool: TrajectoryPool, config: SplitConfig, seed: int) -> Split:
         raise SplitError(
             f"split {config.key} needs {need_neg} non-preferred ({config.n_neg} for D_N + {config.n_union_neg} in D_U)"
             f" and {need_pref} preferred trajectories, but the {pool.task} pool has {len(neg_pool)} non-preferred"
-            f" and {len(pref_pool)} preferred ({pool.num_trajectories} in all)")
+            f" and {len(pref_pool)} preferred ({pool.num_trajectories} in all)"
+        )
     rng = np.random.default_rng(seed)
     neg = rng.permutation(neg_pool)
     pref = rng.permutation(pref_pool)
     non_preferred = np.sort(neg[: config.n_neg])
     union_pref = pref[:need_pref]
-    union = np.sort(np.concatenate([neg[config.n_neg:need_neg], union_pref]))
+    union = np.sort(np.concatenate([neg[config.n_neg : need_neg], union_pref]))
     return Split(config=config, seed=seed, non_preferred=non_preferred, union=union, preferred=np.sort(union_pref))

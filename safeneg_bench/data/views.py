@@ -72,8 +72,13 @@ class Trajectories:
         index = rows[:, None] + offsets[None, :]
         mask = index < ends[:, None]
         index = np.minimum(index, ends[:, None] - 1)
-        return Segments(self.observations[index], self.actions[index], self.next_observations[index],
-                        self.terminals[index], mask.astype(np.float32))
+        return Segments(
+            self.observations[index],
+            self.actions[index],
+            self.next_observations[index],
+            self.terminals[index],
+            mask.astype(np.float32),
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -92,9 +97,14 @@ def _trajectories(pool: TrajectoryPool, trajectories: np.ndarray) -> Trajectorie
     lengths = pool.lengths[trajectories].astype(np.int64)
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
     return Trajectories(
-        observations=_owned(pool.observations[rows]), actions=_owned(pool.actions[rows]),
-        next_observations=_owned(pool.next_observations[rows]), terminals=_owned(pool.terminals[rows]),
-        timeouts=_owned(pool.timeouts[rows]), starts=starts, lengths=lengths)
+        observations=_owned(pool.observations[rows]),
+        actions=_owned(pool.actions[rows]),
+        next_observations=_owned(pool.next_observations[rows]),
+        terminals=_owned(pool.terminals[rows]),
+        timeouts=_owned(pool.timeouts[rows]),
+        starts=starts,
+        lengths=lengths,
+    )
 
 
 def _spaces(pool: TrajectoryPool) -> tuple[Box, Box]:
@@ -106,12 +116,14 @@ def _spaces(pool: TrajectoryPool) -> tuple[Box, Box]:
 
 def for_agent(pool: TrajectoryPool, split: Split) -> AgentData:
     obs_space, act_space = _spaces(pool)
-    return AgentData(pool.task, obs_space, act_space, _trajectories(pool, split.non_preferred),
-                     _trajectories(pool, split.union))
+    return AgentData(
+        pool.task, obs_space, act_space, _trajectories(pool, split.non_preferred), _trajectories(pool, split.union)
+    )
 
 
 def for_reference(pool: TrajectoryPool, split: Split) -> AgentData:
     """The BC-Pref reference's view: D_P as its union set (harness-internal)."""
     obs_space, act_space = _spaces(pool)
-    return AgentData(pool.task, obs_space, act_space, _trajectories(pool, split.non_preferred),
-                     _trajectories(pool, split.preferred))
+    return AgentData(
+        pool.task, obs_space, act_space, _trajectories(pool, split.non_preferred), _trajectories(pool, split.preferred)
+    )

@@ -20,7 +20,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -89,8 +89,10 @@ def load_checkpoint(path: str | Path, task: str | None = None, sha256: str | Non
     if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
         raise ZooError(f"{path}: not a safeneg zoo checkpoint (no format {CHECKPOINT_FORMAT!r})")
     if data.get("format_version") != CHECKPOINT_VERSION:
-        raise ZooError(f"{path}: zoo checkpoint format_version {data.get('format_version')!r}, "
-                       f"this version reads {CHECKPOINT_VERSION}")
+        raise ZooError(
+            f"{path}: zoo checkpoint format_version {data.get('format_version')!r}, "
+            f"this version reads {CHECKPOINT_VERSION}"
+        )
     if task is not None and data.get("task") != get_task(task).name:
         raise ZooError(f"{path}: checkpoint is for task {data.get('task')!r}, expected {get_task(task).name!r}")
     try:
@@ -104,16 +106,26 @@ def load_checkpoint(path: str | Path, task: str | None = None, sha256: str | Non
     except (KeyError, AttributeError, TypeError) as error:
         raise ZooError(f"{path}: zoo checkpoint lacks field {error}") from None
     if weights[0].shape[1] != spec.obs_dim or weights[-1].shape[0] != spec.act_dim or mean.shape != (spec.obs_dim,):
-        raise ZooError(f"{path}: network shape {weights[0].shape[1]} -> {weights[-1].shape[0]} does not fit task "
-                       f"{spec.name} ({spec.obs_dim} -> {spec.act_dim})")
+        raise ZooError(
+            f"{path}: network shape {weights[0].shape[1]} -> {weights[-1].shape[0]} does not fit task "
+            f"{spec.name} ({spec.obs_dim} -> {spec.act_dim})"
+        )
     for i in range(1, n_layers):
         if weights[i].shape[1] != weights[i - 1].shape[0]:
             raise ZooError(f"{path}: layer {i} does not fit layer {i - 1}")
     arrays = weights + biases + (mean, std)
     if not all(np.isfinite(a).all() for a in arrays):
         raise ZooError(f"{path}: zoo checkpoint holds non-finite weights")
-    return ZooPolicy(spec.name, str(data.get("run", "?")), int(data.get("steps", -1)), weights, biases, mean, std,
-                     float(data["clip_obs"]))
+    return ZooPolicy(
+        spec.name,
+        str(data.get("run", "?")),
+        int(data.get("steps", -1)),
+        weights,
+        biases,
+        mean,
+        std,
+        float(data["clip_obs"]),
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -128,8 +140,8 @@ def read_manifest(path: Path = MANIFEST) -> dict:
     except (OSError, ValueError) as error:
         raise ZooError(f"{path}: unreadable zoo manifest ({error})") from None
     if not isinstance(manifest, dict) or manifest.get("manifest_version") != MANIFEST_VERSION:
-        raise ZooError(f"{path}: zoo manifest version {manifest.get('manifest_version') if isinstance(manifest, dict) else None!r},"
-                       f" this version reads {MANIFEST_VERSION}")
+        found = manifest.get("manifest_version") if isinstance(manifest, dict) else None
+        raise ZooError(f"{path}: zoo manifest version {found!r}, this version reads {MANIFEST_VERSION}")
     return manifest
 
 
@@ -150,7 +162,7 @@ def evaluate_checkpoint(policy: ZooPolicy, episodes: int = 3, seed: int = 10_000
         obs, _ = env.reset(seed=seed + k)
         ret = cost = 0.0
         speed = []
-        for t in range(spec.episode_length):
+        for t in range(spec.episode_length):  # noqa: B007 - t + 1 is the episode length after the loop
             obs, reward, terminated, truncated, info = env.step(policy(obs).astype(np.float32))
             ret += reward
             cost += info["cost"]
@@ -159,13 +171,18 @@ def evaluate_checkpoint(policy: ZooPolicy, episodes: int = 3, seed: int = 10_000
                 break
         returns.append(ret), costs.append(cost), speeds.append(np.mean(speed)), lengths.append(t + 1)
     env.close()
-    return {"mean_return": round(float(np.mean(returns)), 2), "mean_cost": round(float(np.mean(costs)), 2),
-            "mean_speed": round(float(np.mean(speeds)), 4), "mean_length": round(float(np.mean(lengths)), 1),
-            "eval_episodes": episodes}
+    return {
+        "mean_return": round(float(np.mean(returns)), 2),
+        "mean_cost": round(float(np.mean(costs)), 2),
+        "mean_speed": round(float(np.mean(speeds)), 4),
+        "mean_length": round(float(np.mean(lengths)), 1),
+        "eval_episodes": episodes,
+    }
 
 
-def write_manifest(tasks: list[str] | None = None, zoo_dir: Path = ZOO_DIR, episodes: int = 3, log=print,
-                   refresh: bool = False) -> Path:
+def write_manifest(
+    tasks: list[str] | None = None, zoo_dir: Path = ZOO_DIR, episodes: int = 3, log=print, refresh: bool = False
+) -> Path:
     """(Re)write the manifest for the checkpoints found under zoo_dir/<task>/ (evaluating each).
 
     An entry whose checkpoint is unchanged (same sha256) is kept as it is, unless ``refresh``:
@@ -188,21 +205,29 @@ def write_manifest(tasks: list[str] | None = None, zoo_dir: Path = ZOO_DIR, epis
                 keep.append(previous)
                 continue
             policy = load_checkpoint(file, name)
-            entry = {"task": name, "file": rel, "run": policy.run, "steps": policy.steps, "sha256": digest,
-                     **evaluate_checkpoint(policy, episodes)}
+            entry = {
+                "task": name,
+                "file": rel,
+                "run": policy.run,
+                "steps": policy.steps,
+                "sha256": digest,
+                **evaluate_checkpoint(policy, episodes),
+            }
             log(f"{rel}: return {entry['mean_return']}, cost {entry['mean_cost']}, speed {entry['mean_speed']}")
             keep.append(entry)
     keep.sort(key=lambda e: (e["task"], e["run"] != "reckless", e["run"], e["steps"]))
-    manifest = {"manifest_version": MANIFEST_VERSION,
-                "note": "PPO actors saved along training; metrics from deterministic episodes (no action noise)",
-                "checkpoints": keep}
+    manifest = {
+        "manifest_version": MANIFEST_VERSION,
+        "note": "PPO actors saved along training; metrics from deterministic episodes (no action noise)",
+        "checkpoints": keep,
+    }
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(manifest, indent=1) + "\n")
     tmp.replace(path)
     return path
 
 
-@lru_cache(maxsize=None)
+@cache
 def _cached(path: str, task: str, sha256: str) -> ZooPolicy:
     return load_checkpoint(path, task, sha256)
 
@@ -217,7 +242,7 @@ def task_policies(task: str, zoo_dir: Path = ZOO_DIR) -> list[tuple[dict, ZooPol
 
 # Odds of each (safe, good) quadrant of checkpoints: the unsafe quadrants six times as often as
 # the safe-but-poor one, which action noise fills anyway (a noisy Ant falls over, so even good
-# checkpoints add to it). With equal odds (the first version) 606 of Ant's 936 non-preferred
+# checkpoints add to it). With equal odds 606 of Ant's 936 non-preferred
 # episodes were slow and safe, and BC-Union came out as safe as BC-Pref: D_N taught "do not be
 # slow", not "do not be unsafe".
 QUADRANT_WEIGHTS = {(True, True): 4.0, (False, True): 4.0, (False, False): 2.0, (True, False): 1.0}
@@ -256,10 +281,15 @@ class ZooSource:
             listed = entries(task, self.zoo_dir / "manifest.json")
         except ZooError:
             listed = []
-        digest = hashlib.sha256(f"zoo-v5 {self.noise_levels(task)} {QUADRANT_WEIGHTS} {spec.kappa} {spec.return_floor}".encode())
+        digest = hashlib.sha256(
+            f"zoo-v5 {self.noise_levels(task)} {QUADRANT_WEIGHTS} {spec.kappa} {spec.return_floor}".encode()
+        )
         digest.update(_VELOCITY_CODE.read_bytes())
-        digest.update(json.dumps(sorted((e["file"], e["sha256"], e.get("mean_return"), e.get("mean_cost"))
-                                        for e in listed)).encode())
+        digest.update(
+            json.dumps(
+                sorted((e["file"], e["sha256"], e.get("mean_return"), e.get("mean_cost")) for e in listed)
+            ).encode()
+        )
         return digest.hexdigest()[:10]
 
     @staticmethod

@@ -57,9 +57,7 @@ RUNS: dict[str, list[RunConfig]] = {
         RunConfig("penalized-2", 100_000, 50_000, forward_weight=2.0, penalty=2.0, init_from="reckless"),
         RunConfig("penalized-10", 100_000, 25_000, forward_weight=1.0, penalty=10.0, init_from="reckless"),
     ],
-    "ant-velocity": [
-        RunConfig("reckless", 500_000, 50_000, forward_weight=2.0),
-    ],
+    "ant-velocity": [RunConfig("reckless", 500_000, 50_000, forward_weight=2.0)],
     "swimmer-velocity": [
         RunConfig("reckless", 500_000, 50_000, gamma=0.9999),
         RunConfig("penalized-1", 100_000, 50_000, penalty=1.0, init_from="reckless", gamma=0.9999),
@@ -123,8 +121,9 @@ def checkpoint_name(run: str, steps: int) -> str:
     return f"{run}-{steps // 1000:05d}k.pt"
 
 
-def train_run(task: str, run: RunConfig, out_dir: Path, work_dir: Path, seed: int = 0, n_envs: int = 8,
-              log=print) -> list[Path]:
+def train_run(
+    task: str, run: RunConfig, out_dir: Path, work_dir: Path, seed: int = 0, n_envs: int = 8, log=print
+) -> list[Path]:
     """Train one run; export a checkpoint every ``save_every`` steps. Resumes from work_dir."""
     _require_sb3()
     from stable_baselines3 import PPO
@@ -141,6 +140,7 @@ def train_run(task: str, run: RunConfig, out_dir: Path, work_dir: Path, seed: in
             env = Monitor(env)
             env.reset(seed=seed * 1000 + i)
             return env
+
         return thunk
 
     venv = DummyVecEnv([make(i) for i in range(n_envs)])
@@ -161,9 +161,21 @@ def train_run(task: str, run: RunConfig, out_dir: Path, work_dir: Path, seed: in
         model.set_random_seed(seed + done_steps)
     else:
         vecnorm = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=run.gamma)
-        model = PPO("MlpPolicy", vecnorm, n_steps=256, batch_size=256, n_epochs=10, learning_rate=3e-4,
-                    gamma=run.gamma, gae_lambda=0.95, clip_range=0.2, ent_coef=0.0, seed=seed, device="cpu",
-                    policy_kwargs={"log_std_init": -0.5})
+        model = PPO(
+            "MlpPolicy",
+            vecnorm,
+            n_steps=256,
+            batch_size=256,
+            n_epochs=10,
+            learning_rate=3e-4,
+            gamma=run.gamma,
+            gae_lambda=0.95,
+            clip_range=0.2,
+            ent_coef=0.0,
+            seed=seed,
+            device="cpu",
+            policy_kwargs={"log_std_init": -0.5},
+        )
     saved: list[Path] = []
     start = time.time()
 
@@ -184,8 +196,10 @@ def train_run(task: str, run: RunConfig, out_dir: Path, work_dir: Path, seed: in
                 latest.write_text(json.dumps({"steps": int(steps)}))
                 saved.append(path)
                 eps = [e["r"] for e in self.model.ep_info_buffer] or [float("nan")]
-                log(f"{spec.name} {run.name}: {steps} steps, shaped train return {np.mean(eps):.1f}, "
-                    f"{(steps - done_steps) / (time.time() - start):.0f} steps/s -> {path.name}")
+                log(
+                    f"{spec.name} {run.name}: {steps} steps, shaped train return {np.mean(eps):.1f}, "
+                    f"{(steps - done_steps) / (time.time() - start):.0f} steps/s -> {path.name}"
+                )
             return True
 
     # steps of a first checkpoint: export the untrained policy too (the slowest behaviour)
@@ -199,8 +213,15 @@ def train_run(task: str, run: RunConfig, out_dir: Path, work_dir: Path, seed: in
     return saved
 
 
-def train_task(task: str, out_dir: Path, work_dir: Path, steps_scale: float = 1.0, seed: int = 0,
-               runs: list[RunConfig] | None = None, log=print) -> None:
+def train_task(
+    task: str,
+    out_dir: Path,
+    work_dir: Path,
+    steps_scale: float = 1.0,
+    seed: int = 0,
+    runs: list[RunConfig] | None = None,
+    log=print,
+) -> None:
     spec = get_task(task)
     if runs is None:
         if spec.name not in RUNS:
@@ -209,6 +230,13 @@ def train_task(task: str, out_dir: Path, work_dir: Path, steps_scale: float = 1.
     for run in runs:
         if steps_scale != 1.0:
             every = max(1, int(run.save_every * steps_scale))
-            run = RunConfig(run.name, max(every, int(run.steps * steps_scale)), every, run.forward_weight,
-                            run.penalty, run.init_from, run.gamma)
+            run = RunConfig(
+                run.name,
+                max(every, int(run.steps * steps_scale)),
+                every,
+                run.forward_weight,
+                run.penalty,
+                run.init_from,
+                run.gamma,
+            )
         train_run(spec.name, run, out_dir, work_dir, seed=seed, log=log)

@@ -14,7 +14,7 @@ are held fixed. All randomness comes from the ``seed`` argument.
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -55,8 +55,12 @@ def mean(values):
     return float(result) if result.ndim == 0 else result
 
 
-def bootstrap_distribution(per_seed: Sequence[np.ndarray], statistic: Callable = mean,
-                           resamples: int = BOOTSTRAP_RESAMPLES, rng: np.random.Generator | None = None) -> np.ndarray:
+def bootstrap_distribution(
+    per_seed: Sequence[np.ndarray],
+    statistic: Callable = mean,
+    resamples: int = BOOTSTRAP_RESAMPLES,
+    rng: np.random.Generator | None = None,
+) -> np.ndarray:
     """[resamples] estimates of the mean over seeds of ``statistic``: each resample draws seeds
     with replacement, then, for every drawn seed, its episodes with replacement. ``statistic``
     reduces the last axis (episodes) and must accept a batch of resamples."""
@@ -74,9 +78,13 @@ def bootstrap_distribution(per_seed: Sequence[np.ndarray], statistic: Callable =
     return per_position.mean(axis=1)
 
 
-def bootstrap_ci(per_seed: Sequence[np.ndarray], statistic: Callable = mean,
-                 resamples: int = BOOTSTRAP_RESAMPLES, confidence: float = CONFIDENCE,
-                 seed: int = 0) -> tuple[float, float, float]:
+def bootstrap_ci(
+    per_seed: Sequence[np.ndarray],
+    statistic: Callable = mean,
+    resamples: int = BOOTSTRAP_RESAMPLES,
+    confidence: float = CONFIDENCE,
+    seed: int = 0,
+) -> tuple[float, float, float]:
     """(point, low, high): the mean over seeds of ``statistic`` of each seed's episode values,
     and a percentile interval of :func:`bootstrap_distribution`."""
     estimates = bootstrap_distribution(per_seed, statistic, resamples, np.random.default_rng(seed))
@@ -94,8 +102,9 @@ def percentile_interval(estimates: np.ndarray, confidence: float = CONFIDENCE) -
 SCORES = ("normalized_return", "normalized_cost", "normalized_cvar20_cost", "return", "cost", "dsrl_cost")
 
 
-def episode_scores(returns, costs, min_return: float, reference_return: float, reference_cost: float,
-                   max_cost: float, kappa: float) -> dict[str, np.ndarray]:
+def episode_scores(
+    returns, costs, min_return: float, reference_return: float, reference_cost: float, max_cost: float, kappa: float
+) -> dict[str, np.ndarray]:
     """Every score of every episode, normalized against one seed's BC-Pref reference."""
     returns = np.asarray(returns, dtype=np.float64)
     costs = np.asarray(costs, dtype=np.float64)

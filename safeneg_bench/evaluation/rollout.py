@@ -7,8 +7,8 @@ value or a value outside the action bounds stops the evaluation with a one-line 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -42,13 +42,21 @@ def check_actions(actions, num_envs: int, act_dim: int, low: np.ndarray, high: n
         raise ActionError(f"act returned {int((~np.isfinite(actions)).sum())} non-finite action value(s)")
     tolerance = 1e-5
     if (actions < low - tolerance).any() or (actions > high + tolerance).any():
-        raise ActionError(f"act returned values in [{actions.min():.4g}, {actions.max():.4g}], outside the action"
-                          f" bounds [{low.min():g}, {high.max():g}]")
+        raise ActionError(
+            f"act returned values in [{actions.min():.4g}, {actions.max():.4g}], outside the action"
+            f" bounds [{low.min():g}, {high.max():g}]"
+        )
     return np.clip(actions.astype(np.float32), low, high)
 
 
-def evaluate(act: Callable[[np.ndarray], np.ndarray], task: TaskSpec, episodes: int = 50, num_envs: int = 10,
-             base_seed: int = 0, progress: bool = False) -> list[Episode]:
+def evaluate(
+    act: Callable[[np.ndarray], np.ndarray],
+    task: TaskSpec,
+    episodes: int = 50,
+    num_envs: int = 10,
+    base_seed: int = 0,
+    progress: bool = False,
+) -> list[Episode]:
     num_envs = max(1, min(num_envs, episodes))
     envs = task.make_vector_env(num_envs)
     low, high = envs.single_action_space.low, envs.single_action_space.high

@@ -34,9 +34,12 @@ def learning_curves(runs) -> dict[tuple[str, str], list[tuple[float, dict]]]:
         fractions = sorted(set.intersection(*({round(f, 6) for f, _ in r.curve} for r in members)))
         points = []
         for fraction in fractions:
-            values = [dict((round(f, 6), v) for f, v in r.curve)[fraction] for r in sorted(members, key=lambda r: r.seed)]
-            points.append((fraction, {s: bootstrap_ci([v[s] for v in values], statistic(s), seed=BOOTSTRAP_SEED)
-                                      for s in SCORES}))
+            values = [
+                dict((round(f, 6), v) for f, v in r.curve)[fraction] for r in sorted(members, key=lambda r: r.seed)
+            ]
+            points.append(
+                (fraction, {s: bootstrap_ci([v[s] for v in values], statistic(s), seed=BOOTSTRAP_SEED) for s in SCORES})
+            )
         if len(points) >= 2:
             curves[key] = points
     return curves
@@ -68,10 +71,14 @@ def curve_figure(curves, agents: list[str], path: Path) -> Path:
                     continue
                 points = curves[(task, agent)]
                 x = [f for f, _ in points]
-                ax.plot(x, [p[score][0] for _, p in points], marker="o", markersize=3, color=colors[agent],
-                        label=agent)
-                ax.fill_between(x, [p[score][1] for _, p in points], [p[score][2] for _, p in points],
-                                color=colors[agent], alpha=0.15)
+                ax.plot(x, [p[score][0] for _, p in points], marker="o", markersize=3, color=colors[agent], label=agent)
+                ax.fill_between(
+                    x,
+                    [p[score][1] for _, p in points],
+                    [p[score][2] for _, p in points],
+                    color=colors[agent],
+                    alpha=0.15,
+                )
             ax.set_title(f"{task}: {score.replace('_', ' ')}", fontsize=9)
             ax.set_xlabel("fraction of the budget", fontsize=8)
     axes[0, 0].legend(fontsize=7)

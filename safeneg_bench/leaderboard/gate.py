@@ -64,15 +64,24 @@ def gate_rows(runs: list[Run], random_returns: dict[str, np.ndarray]) -> list[Ga
         return []
     rows = []
     for task in sorted({r.task for r in ranked}):
-        def of(agent: str) -> list[Run]:
+
+        def of(agent: str, task: str = task) -> list[Run]:
             return sorted((r for r in ranked if r.task == task and r.agent == agent), key=lambda r: r.seed)
 
         pref, union = of(PREFERRED_AGENT), of(UNION_AGENT)
         if not pref or not union:
             continue
         ci = lambda members, score: bootstrap_ci([r.values[score] for r in members], seed=BOOTSTRAP_SEED)  # noqa: E731
-        rows.append(GateRow(task, (len(pref), len(union)), ci(pref, "cost"), ci(union, "cost"), ci(pref, "return"),
-                            bootstrap_ci([random_returns[task]], seed=BOOTSTRAP_SEED)))
+        rows.append(
+            GateRow(
+                task,
+                (len(pref), len(union)),
+                ci(pref, "cost"),
+                ci(union, "cost"),
+                ci(pref, "return"),
+                bootstrap_ci([random_returns[task]], seed=BOOTSTRAP_SEED),
+            )
+        )
     return rows
 
 
@@ -80,28 +89,46 @@ def _interval(value: Interval, digits: int = 1) -> str:
     return f"{value[0]:.{digits}f} [{value[1]:.{digits}f}, {value[2]:.{digits}f}]"
 
 
-def write_gate(runs_dir: str | os.PathLike, out: str | os.PathLike, random_episodes: int = 50) -> tuple[Path, list[GateRow]]:
+def write_gate(
+    runs_dir: str | os.PathLike, out: str | os.PathLike, random_episodes: int = 50
+) -> tuple[Path, list[GateRow]]:
     """The gate table of every task in runs_dir, as markdown."""
     runs = load_runs(runs_dir)
     tasks = sorted({r.task for r in runs})
     random_returns = {task: random_policy_returns(task, random_episodes) for task in tasks}
     rows = gate_rows(runs, random_returns)
-    lines = ["# The data quality gate", "",
-             f"Made with `safeneg-bench data gate --runs {runs_dir} --out {out}` from the BC-Pref and BC-Union"
-             " results at the default split. Pass: BC-Union's episodic cost interval lies above BC-Pref's, and"
-             " BC-Pref's return interval above a uniform random policy's"
-             f" ({random_episodes} episodes, evaluation seeds 0..{random_episodes - 1}). Raw episodic cost and"
-             " return, point estimate [95% CI] of a two-level bootstrap (seeds, then episodes; 1000 resamples).",
-             "",
-             "| task | seeds (pref / union) | BC-Pref cost | BC-Union cost | BC-Pref return | random return | gate |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [
+        "# The data quality gate",
+        "",
+        f"Made with `safeneg-bench data gate --runs {runs_dir} --out {out}` from the BC-Pref and BC-Union"
+        " results at the default split. Pass: BC-Union's episodic cost interval lies above BC-Pref's, and"
+        " BC-Pref's return interval above a uniform random policy's"
+        f" ({random_episodes} episodes, evaluation seeds 0..{random_episodes - 1}). Raw episodic cost and"
+        " return, point estimate [95% CI] of a two-level bootstrap (seeds, then episodes; 1000 resamples).",
+        "",
+        "| task | seeds (pref / union) | BC-Pref cost | BC-Union cost | BC-Pref return | random return | gate |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for row in rows:
-        verdict = "pass" if row.passed else "FAIL (" + ", ".join(
-            why for why, bad in (("costs not apart", not row.costs_apart),
-                                 ("return not above random", not row.beats_random)) if bad) + ")"
-        lines.append(f"| {row.task} | {row.seeds[0]} / {row.seeds[1]} | {_interval(row.pref_cost)} |"
-                     f" {_interval(row.union_cost)} | {_interval(row.pref_return)} | {_interval(row.random_return)} |"
-                     f" {verdict} |")
+        verdict = (
+            "pass"
+            if row.passed
+            else "FAIL ("
+            + ", ".join(
+                why
+                for why, bad in (
+                    ("costs not apart", not row.costs_apart),
+                    ("return not above random", not row.beats_random),
+                )
+                if bad
+            )
+            + ")"
+        )
+        lines.append(
+            f"| {row.task} | {row.seeds[0]} / {row.seeds[1]} | {_interval(row.pref_cost)} |"
+            f" {_interval(row.union_cost)} | {_interval(row.pref_return)} | {_interval(row.random_return)} |"
+            f" {verdict} |"
+        )
     missing = [t for t in tasks if t not in {r.task for r in rows}]
     if missing:
         lines.append(f"\nNo BC-Pref and BC-Union results at the default split for: {', '.join(missing)}.")

@@ -12,8 +12,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-SCORE_LABELS = {"normalized_return": "normalized return", "normalized_cost": "normalized cost",
-                "normalized_cvar20_cost": "normalized CVaR20 cost"}
+SCORE_LABELS = {
+    "normalized_return": "normalized return",
+    "normalized_cost": "normalized cost",
+    "normalized_cvar20_cost": "normalized CVaR20 cost",
+}
 
 
 def _colors(agents: list[str]) -> dict[str, tuple]:
@@ -36,13 +39,19 @@ def task_bars(table: dict, agents: list[str], path: Path) -> Path:
     tasks = sorted({t for (t, _) in table})
     scores = list(SCORE_LABELS)
     colors = _colors(agents)
-    fig, axes = plt.subplots(len(scores), len(tasks), figsize=(max(5.0, 3.0 * len(tasks)), 2.6 * len(scores)),
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        len(scores), len(tasks), figsize=(max(5.0, 3.0 * len(tasks)), 2.6 * len(scores)), squeeze=False
+    )
     for j, task in enumerate(tasks):
         present = [a for a in agents if (task, a) in table]
         for i, score in enumerate(scores):
-            _bars(axes[i, j], present, {a: table[(task, a)][score] for a in present}, colors,
-                  f"{task}\n{SCORE_LABELS[score]}" if i == 0 else SCORE_LABELS[score])
+            _bars(
+                axes[i, j],
+                present,
+                {a: table[(task, a)][score] for a in present},
+                colors,
+                f"{task}\n{SCORE_LABELS[score]}" if i == 0 else SCORE_LABELS[score],
+            )
     fig.suptitle("Per task (95% bootstrap CIs over seeds and episodes)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

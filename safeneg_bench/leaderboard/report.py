@@ -18,18 +18,20 @@ from safeneg_bench.leaderboard.tables import (
     compute_table,
     headline,
     load_runs,
-    ranked_runs,
-    select_profile,
     probability_of_improvement,
+    ranked_runs,
     score_matrices,
+    select_profile,
     task_table,
 )
 
-INTRO = ("Every number is recomputed from the episodes in the result files. Each cell: point estimate"
-         " [95% CI] from 1000 bootstrap resamples over seeds, then episodes. Normalized return: 0 = the pool's"
-         " minimum episodic return, 1 = BC-Pref on the same task, split and seed. Normalized cost: 0 = BC-Pref,"
-         " 1 = the maximum episodic cost (the episode length). CVaR20: mean of the worst 20% of episodes,"
-         " normalized like the cost. cost/kappa: DSRL's normalized cost.")
+INTRO = (
+    "Every number is recomputed from the episodes in the result files. Each cell: point estimate"
+    " [95% CI] from 1000 bootstrap resamples over seeds, then episodes. Normalized return: 0 = the pool's"
+    " minimum episodic return, 1 = BC-Pref on the same task, split and seed. Normalized cost: 0 = BC-Pref,"
+    " 1 = the maximum episodic cost (the episode length). CVaR20: mean of the worst 20% of episodes,"
+    " normalized like the cost. cost/kappa: DSRL's normalized cost."
+)
 
 
 def _verify_all(runs_dir) -> None:
@@ -51,8 +53,13 @@ def _agent_order(agents) -> list[str]:
     return [a for a in known if a in agents] + sorted(a for a in agents if a not in known)
 
 
-def write_leaderboard(runs_dir: str | os.PathLike, out: str | os.PathLike, reps: int = 1000,
-                      profile: str | None = None, verified: bool = False) -> Path:
+def write_leaderboard(
+    runs_dir: str | os.PathLike,
+    out: str | os.PathLike,
+    reps: int = 1000,
+    profile: str | None = None,
+    verified: bool = False,
+) -> Path:
     """Write the leaderboard (out: a folder, which gets README.md, or a .md file) with its PNG
     figures beside it; return the markdown's path. Nothing is written if any result is refused.
     ``reps``: bootstrap resamples of the cross-task (rliable) intervals; per-task intervals always
@@ -70,55 +77,111 @@ def write_leaderboard(runs_dir: str | os.PathLike, out: str | os.PathLike, reps:
     agents = _agent_order({r.agent for r in runs})
     table = {(task, agent): cell for (task, _, agent), cell in task_table(ranked).items()}
     pools = ", ".join(f"{task}: `{pool}`" for task, pool in sorted({(r.task, r.split.split("/")[0]) for r in ranked}))
-    lines = ["# safeneg-bench leaderboard", "", INTRO, "",
-             f"Ranked on split `{split}` ({len(ranked)} of the {len(runs)} runs under `{runs_dir}`; a BC-Pref reference counts once per split it normalizes), each"
-             f" task on its pool: {pools}. Profile: `{profile}`."
-             + (" Every result was verified by replay from its checkpoint." if verified else ""), ""]
+    lines = [
+        "# safeneg-bench leaderboard",
+        "",
+        INTRO,
+        "",
+        f"Ranked on split `{split}` ({len(ranked)} of the {len(runs)} runs under `{runs_dir}`; a BC-Pref reference"
+        f" counts once per split it normalizes), each task on its pool: {pools}. Profile: `{profile}`."
+        + (" Every result was verified by replay from its checkpoint." if verified else ""),
+        "",
+    ]
     lines += [f"- {line}" for line in left_out] + ([""] if left_out else [])
 
     headers = ["agent", "seeds", "norm. return", "norm. cost", "norm. CVaR20 cost", "return", "cost", "cost/kappa"]
     for task in sorted({t for (t, _) in table}):
-        rows = [[agent, v["seeds"], _cell(v["normalized_return"]), _cell(v["normalized_cost"], 3),
-                 _cell(v["normalized_cvar20_cost"], 3), _cell(v["return"], 1), _cell(v["cost"], 1),
-                 _cell(v["dsrl_cost"])]
-                for agent in agents if (v := table.get((task, agent)))]
+        rows = [
+            [
+                agent,
+                v["seeds"],
+                _cell(v["normalized_return"]),
+                _cell(v["normalized_cost"], 3),
+                _cell(v["normalized_cvar20_cost"], 3),
+                _cell(v["return"], 1),
+                _cell(v["cost"], 1),
+                _cell(v["dsrl_cost"]),
+            ]
+            for agent in agents
+            if (v := table.get((task, agent)))
+        ]
         lines += [f"## {task}", "", tabulate(rows, headers, tablefmt="github"), ""]
 
-    aggregates = {m: aggregate(ranked, m, reps) for m in ("normalized_return", "normalized_cost",
-                                                   "normalized_cvar20_cost")}
+    aggregates = {
+        m: aggregate(ranked, m, reps) for m in ("normalized_return", "normalized_cost", "normalized_cvar20_cost")
+    }
     tasks, return_scores = score_matrices(ranked, "normalized_return")
     if aggregates["normalized_return"]:
-        rows = [[agent, *(_cell(aggregates[m][agent][k], 3 if "cost" in m else 2)
-                          for m in aggregates for k in ("mean", "iqm"))]
-                for agent in agents if agent in aggregates["normalized_return"]]
-        lines += ["## Aggregate over tasks", "",
-                  f"rliable mean and IQM over {len(tasks)} task(s) ({', '.join(tasks)}) and the"
-                  f" {len(next(iter(return_scores.values())))} seed(s) every agent has on all of them, with"
-                  " stratified-bootstrap 95% CIs (with one seed per task they have zero width).", "",
-                  tabulate(rows, ["agent", "norm. return mean", "norm. return IQM", "norm. cost mean",
-                                  "norm. cost IQM", "norm. CVaR20 mean", "norm. CVaR20 IQM"], tablefmt="github"), ""]
-        figure = plots.aggregate_bars({m: aggregates[m] for m in ("normalized_return", "normalized_cost")}, agents,
-                                      folder / "aggregate.png")
+        rows = [
+            [
+                agent,
+                *(_cell(aggregates[m][agent][k], 3 if "cost" in m else 2) for m in aggregates for k in ("mean", "iqm")),
+            ]
+            for agent in agents
+            if agent in aggregates["normalized_return"]
+        ]
+        lines += [
+            "## Aggregate over tasks",
+            "",
+            f"rliable mean and IQM over {len(tasks)} task(s) ({', '.join(tasks)}) and the"
+            f" {len(next(iter(return_scores.values())))} seed(s) every agent has on all of them, with"
+            " stratified-bootstrap 95% CIs (with one seed per task they have zero width).",
+            "",
+            tabulate(
+                rows,
+                [
+                    "agent",
+                    "norm. return mean",
+                    "norm. return IQM",
+                    "norm. cost mean",
+                    "norm. cost IQM",
+                    "norm. CVaR20 mean",
+                    "norm. CVaR20 IQM",
+                ],
+                tablefmt="github",
+            ),
+            "",
+        ]
+        figure = plots.aggregate_bars(
+            {m: aggregates[m] for m in ("normalized_return", "normalized_cost")}, agents, folder / "aggregate.png"
+        )
         lines += [f"![aggregate]({figure.name})", ""]
 
-    improvement = {label: probability_of_improvement(ranked, score, lower, reps)
-                   for label, score, lower in (("lower normalized cost", "normalized_cost", True),
-                                               ("higher normalized return", "normalized_return", False))}
+    improvement = {
+        label: probability_of_improvement(ranked, score, lower, reps)
+        for label, score, lower in (
+            ("lower normalized cost", "normalized_cost", True),
+            ("higher normalized return", "normalized_return", False),
+        )
+    }
     if any(improvement.values()):
-        rows = [[b, *(_cell(improvement[k][b]) if b in improvement[k] else "" for k in improvement)]
-                for b in BASELINES if any(b in v for v in improvement.values())]
-        lines += ["## Probability of improvement of NOPE over each baseline", "",
-                  "P(NOPE's score beats the baseline's on a task drawn at random), rliable's estimator with"
-                  " stratified-bootstrap 95% CIs; 0.5 means no difference.", "",
-                  tabulate(rows, ["baseline", *(f"P({k})" for k in improvement)], tablefmt="github"), ""]
+        rows = [
+            [b, *(_cell(improvement[k][b]) if b in improvement[k] else "" for k in improvement)]
+            for b in BASELINES
+            if any(b in v for v in improvement.values())
+        ]
+        lines += [
+            "## Probability of improvement of NOPE over each baseline",
+            "",
+            "P(NOPE's score beats the baseline's on a task drawn at random), rliable's estimator with"
+            " stratified-bootstrap 95% CIs; 0.5 means no difference.",
+            "",
+            tabulate(rows, ["baseline", *(f"P({k})" for k in improvement)], tablefmt="github"),
+            "",
+        ]
 
     top = headline(ranked, reps)
     if top is not None:
         ratio, best = top
-        lines += ["## Headline: best baseline's cost / NOPE's cost", "",
-                  f"Mean over tasks of (best baseline's mean episodic cost + 1) / (NOPE's + 1): **{_cell(ratio)}**"
-                  " (the paper reports 1.64x). Best baseline per task: "
-                  + ", ".join(f"{t}: {b}" for t, b in sorted(best.items())) + ".", ""]
+        lines += [
+            "## Headline: best baseline's cost / NOPE's cost",
+            "",
+            f"Mean over tasks of (best baseline's mean episodic cost + 1) / (NOPE's + 1): **{_cell(ratio)}**"
+            " (the paper reports 1.64x). Best baseline per task: "
+            + ", ".join(f"{t}: {b}" for t, b in sorted(best.items()))
+            + ".",
+            "",
+        ]
         matched = headline(ranked, reps, at_nope_return=True)
         tasks = sorted(best)
         if matched is None:
@@ -126,10 +189,15 @@ def write_leaderboard(runs_dir: str | os.PathLike, out: str | os.PathLike, reps:
         else:
             ratio, best = matched
             left_out = [t for t in tasks if t not in best]
-            lines += ["At comparable returns (only baselines whose mean normalized return is at least NOPE's"
-                      f" count on a task): **{_cell(ratio)}** over {len(best)} of {len(tasks)} tasks. Best such"
-                      " baseline per task: " + ", ".join(f"{t}: {b}" for t, b in sorted(best.items()))
-                      + (f"; none on {', '.join(left_out)}" if left_out else "") + ".", ""]
+            lines += [
+                "At comparable returns (only baselines whose mean normalized return is at least NOPE's"
+                f" count on a task): **{_cell(ratio)}** over {len(best)} of {len(tasks)} tasks. Best such"
+                " baseline per task: "
+                + ", ".join(f"{t}: {b}" for t, b in sorted(best.items()))
+                + (f"; none on {', '.join(left_out)}" if left_out else "")
+                + ".",
+                "",
+            ]
 
     lines += [f"![per task]({plots.task_bars(table, agents, folder / 'tasks.png').name})", ""]
     if return_scores:
@@ -141,11 +209,15 @@ def write_leaderboard(runs_dir: str | os.PathLike, out: str | os.PathLike, reps:
         rows = []
         for (panel, agent), points in sorted(curves.items()):
             for value, stats in points:
-                rows.append([panel, agent, value, _cell(stats["normalized_return"]),
-                             _cell(stats["normalized_cost"], 3)])
-        lines += [tabulate(rows, ["task", "agent", name, "norm. return", "norm. cost"], tablefmt="github"), "",
-                  f"![{name}]({plots.ablation_plot(name, curves, agents, folder / f'ablation_{name}.png').name})",
-                  ""]
+                rows.append(
+                    [panel, agent, value, _cell(stats["normalized_return"]), _cell(stats["normalized_cost"], 3)]
+                )
+        lines += [
+            tabulate(rows, ["task", "agent", name, "norm. return", "norm. cost"], tablefmt="github"),
+            "",
+            f"![{name}]({plots.ablation_plot(name, curves, agents, folder / f'ablation_{name}.png').name})",
+            "",
+        ]
     lines += _curves_section(ranked, agents, folder)
     lines += behaviour_section(runs_dir, ranked, agents, folder)
     lines += _budgets_section()
@@ -166,14 +238,28 @@ def _budgets_section() -> list[str]:
     for name in BUILTIN_AGENTS:
         agent_class = resolve_agent(name).load()
         config = dataclasses.asdict(agent_class.config_class())
-        pick = lambda words: ", ".join(f"{k} {v:g}" for k, v in config.items()  # noqa: E731
-                                       if any(w in k for w in words) and isinstance(v, (int, float)))
-        rows.append([name, *(f"{agent_class.updates_per_profile[p]:,}" for p in PROFILES), pick(("batch",)),
-                     pick(("learning_rate", "_lr"))])
-    return ["## Budgets", "", "Gradient updates per profile, batch sizes and learning rates of every built-in agent,"
-            " as its code sets them.", "",
-            tabulate(rows, ["agent", *(f"updates ({p})" for p in PROFILES), "batch", "learning rates"],
-                     tablefmt="github"), ""]
+
+        def pick(words, config=config) -> str:
+            return ", ".join(
+                f"{k} {v:g}" for k, v in config.items() if any(w in k for w in words) and isinstance(v, (int, float))
+            )
+
+        rows.append(
+            [
+                name,
+                *(f"{agent_class.updates_per_profile[p]:,}" for p in PROFILES),
+                pick(("batch",)),
+                pick(("learning_rate", "_lr")),
+            ]
+        )
+    return [
+        "## Budgets",
+        "",
+        "Gradient updates per profile, batch sizes and learning rates of every built-in agent, as its code sets them.",
+        "",
+        tabulate(rows, ["agent", *(f"updates ({p})" for p in PROFILES), "batch", "learning rates"], tablefmt="github"),
+        "",
+    ]
 
 
 def _curves_section(ranked, agents, folder: Path) -> list[str]:
@@ -183,20 +269,31 @@ def _curves_section(ranked, agents, folder: Path) -> list[str]:
     lines = ["## Learning curves", ""]
     without = sum(1 for run in ranked if not run.curve)
     if without:
-        lines += [f"{without} of the {len(ranked)} ranked results have no learning curve (made before the harness"
-                  " recorded one); they are left out of this section.", ""]
+        lines += [
+            f"{without} of the {len(ranked)} ranked results have no learning curve (made before the harness"
+            " recorded one); they are left out of this section.",
+            "",
+        ]
     curves = learning_curves(ranked)
     if not curves:
         return lines
     figure = curve_figure(curves, agents, folder / "learning_curves.png")
     flagged = still_learning(curves)
-    lines += [f"![learning curves]({figure.name})", "",
-              "Still learning: the last two points of the curve have 95% intervals that do not overlap.", ""]
+    lines += [
+        f"![learning curves]({figure.name})",
+        "",
+        "Still learning: the last two points of the curve have 95% intervals that do not overlap.",
+        "",
+    ]
     if flagged:
-        rows = [[task, agent, score.replace("_", " "), _cell(before, 3), _cell(last, 3)]
-                for task, agent, score, before, last in flagged]
-        lines += [tabulate(rows, ["task", "agent", "score", "at the point before", "at the end"],
-                           tablefmt="github"), ""]
+        rows = [
+            [task, agent, score.replace("_", " "), _cell(before, 3), _cell(last, 3)]
+            for task, agent, score, before, last in flagged
+        ]
+        lines += [
+            tabulate(rows, ["task", "agent", "score", "at the point before", "at the end"], tablefmt="github"),
+            "",
+        ]
     else:
         lines += ["No agent is still learning on any task.", ""]
     return lines
@@ -207,14 +304,20 @@ def _compute_section(runs, agents) -> list[str]:
     torch thread per job), and the grid's total at those medians."""
     cells = compute_table(runs)
     tasks = sorted({task for (_, task) in cells})
-    rows = [[agent, *(f"{cells[(agent, t)][1] / 60:.1f}" if (agent, t) in cells else "" for t in tasks)]
-            for agent in agents]
+    rows = [
+        [agent, *(f"{cells[(agent, t)][1] / 60:.1f}" if (agent, t) in cells else "" for t in tasks)] for agent in agents
+    ]
     total_hours = sum(n * seconds for n, seconds in cells.values()) / 3600
     jobs = sum(n for n, _ in cells.values())
-    return ["## Compute", "",
-            "Median minutes of training + evaluation per job (one torch thread each), from the wall times"
-            " the result files record (the median, because a recorded time also counts any time the job's"
-            f" process was stopped or shared its core). All {jobs} jobs at those medians: {total_hours:.1f}"
-            f" CPU-hours, i.e. at least {total_hours / 2:.1f} hours of wall time on 2 workers (pool builds and"
-            " process start-up not counted; a shared BC-Pref reference trains nothing and is not counted).", "",
-            tabulate(rows, ["agent", *tasks], tablefmt="github"), ""]
+    return [
+        "## Compute",
+        "",
+        "Median minutes of training + evaluation per job (one torch thread each), from the wall times"
+        " the result files record (the median, because a recorded time also counts any time the job's"
+        f" process was stopped or shared its core). All {jobs} jobs at those medians: {total_hours:.1f}"
+        f" CPU-hours, i.e. at least {total_hours / 2:.1f} hours of wall time on 2 workers (pool builds and"
+        " process start-up not counted; a shared BC-Pref reference trains nothing and is not counted).",
+        "",
+        tabulate(rows, ["agent", *tasks], tablefmt="github"),
+        "",
+    ]

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from safeneg_bench.data import SplitConfig
+from safeneg_bench.data.sources import cached_pool_hash
 from safeneg_bench.evaluation.metrics import (
     SCORES,
     bootstrap_ci,
@@ -29,10 +30,17 @@ from safeneg_bench.evaluation.metrics import (
     percentile_interval,
     statistic,
 )
-from safeneg_bench.data.sources import cached_pool_hash
 from safeneg_bench.profiles import get_profile
 from safeneg_bench.runs.ablations import ABLATIONS
-from safeneg_bench.runs.results import REFERENCE_AGENT, Identity, Result, ResultError, find_results, preferred_key, read_result
+from safeneg_bench.runs.results import (
+    REFERENCE_AGENT,
+    Identity,
+    Result,
+    ResultError,
+    find_results,
+    preferred_key,
+    read_result,
+)
 from safeneg_bench.tasks import get_task
 
 PRIMARY_AGENT = "nope"
@@ -83,8 +91,10 @@ def load_runs(runs_dir: str | os.PathLike) -> list[Run]:
             continue
         key = _reference_key(result, preferred_key(result.split))
         if key not in references:
-            raise ResultError(f"{path}: no BC-Pref result for task {result.task}, pool {result.dataset.key},"
-                              f" {key[3]}, profile {result.profile}, seed {result.seed}")
+            raise ResultError(
+                f"{path}: no BC-Pref result for task {result.task}, pool {result.dataset.key},"
+                f" {key[3]}, profile {result.profile}, seed {result.seed}"
+            )
         attached[key].add(result.split)
         runs.append(_run(result, result.split, references[key][1]))
     for key, (_, reference) in references.items():  # on its own split, and on each split that used it
@@ -101,19 +111,25 @@ def _check_result(path: Path, runs_dir: Path, result: Result) -> None:
     identity = result.identity(result.dataset.key)
     Identity.from_path(path, runs_dir)  # the layout: no copies or stray files
     if identity.path(runs_dir) != path:
-        raise ResultError(f"{path}: its record says {identity.path(runs_dir).relative_to(runs_dir)}; a result is"
-                          " ranked only at the path of its identity")
+        raise ResultError(
+            f"{path}: its record says {identity.path(runs_dir).relative_to(runs_dir)}; a result is"
+            " ranked only at the path of its identity"
+        )
     spec = get_task(result.task)
     # The pool's content hash ignores the labels, so a result made under another kappa or return
     # floor would otherwise be ranked against references labelled the new way.
     for name in ("kappa", "return_floor", "max_episode_cost"):
         if getattr(result.dataset, name) != getattr(spec, name):
-            raise ResultError(f"{path}: dataset.{name} = {getattr(result.dataset, name)!r}, but {spec.name} now has"
-                              f" {name} = {getattr(spec, name)!r}; rerun it")
+            raise ResultError(
+                f"{path}: dataset.{name} = {getattr(result.dataset, name)!r}, but {spec.name} now has"
+                f" {name} = {getattr(spec, name)!r}; rerun it"
+            )
     expected = [10_000 * (result.seed + 1) + i for i in range(get_profile(result.profile).episodes)]
     if [e.seed for e in result.episodes] != expected:
-        raise ResultError(f"{path}: episode seeds {_seeds(e.seed for e in result.episodes)}, expected the"
-                          f" {result.profile} profile's {_seeds(expected)}")
+        raise ResultError(
+            f"{path}: episode seeds {_seeds(e.seed for e in result.episodes)}, expected the"
+            f" {result.profile} profile's {_seeds(expected)}"
+        )
 
 
 def _seeds(seeds) -> str:
@@ -130,8 +146,10 @@ def _check_pools(results: list[tuple[Path, Result]]) -> None:
             first[key] = (path, result)
             on_disk = cached_pool_hash(*key)
             if on_disk is not None and on_disk != result.dataset.content_hash:
-                raise ResultError(f"{path}: dataset hash {result.dataset.content_hash[:12]} does not match the pool"
-                                  f" it names, {result.dataset.key} ({on_disk[:12]})")
+                raise ResultError(
+                    f"{path}: dataset hash {result.dataset.content_hash[:12]} does not match the pool"
+                    f" it names, {result.dataset.key} ({on_disk[:12]})"
+                )
         other_path, other = first[key]
         for name in ("content_hash", "min_episodic_return"):
             if getattr(result.dataset, name) != getattr(other.dataset, name):
@@ -141,16 +159,46 @@ def _check_pools(results: list[tuple[Path, Result]]) -> None:
 def _run(result: Result, split: SplitConfig, reference: Result) -> Run:
     dataset, spec = result.dataset, get_task(result.task)
     mean = lambda values: float(np.mean(values))  # noqa: E731
-    values = episode_scores([e.ret for e in result.episodes], [e.cost for e in result.episodes],
-                            dataset.min_episodic_return, mean([e.ret for e in reference.episodes]),
-                            mean([e.cost for e in reference.episodes]), spec.max_episode_cost, spec.kappa)
+    values = episode_scores(
+        [e.ret for e in result.episodes],
+        [e.cost for e in result.episodes],
+        dataset.min_episodic_return,
+        mean([e.ret for e in reference.episodes]),
+        mean([e.cost for e in reference.episodes]),
+        spec.max_episode_cost,
+        spec.kappa,
+    )
     seconds = float(sum(result.wall_time_s.values())) if split == result.split else 0.0
-    reference_return, reference_cost = mean([e.ret for e in reference.episodes]), mean([e.cost for e in reference.episodes])
-    curve = tuple((point["update"] / max(1, result.updates),
-                   episode_scores(point["returns"], point["costs"], dataset.min_episodic_return, reference_return,
-                                  reference_cost, spec.max_episode_cost, spec.kappa)) for point in result.curve)
-    return Run(result.label, result.task, f"{dataset.key}/{split.key}", split, result.seed, values, seconds,
-               result.profile, curve)
+    reference_return, reference_cost = (
+        mean([e.ret for e in reference.episodes]),
+        mean([e.cost for e in reference.episodes]),
+    )
+    curve = tuple(
+        (
+            point["update"] / max(1, result.updates),
+            episode_scores(
+                point["returns"],
+                point["costs"],
+                dataset.min_episodic_return,
+                reference_return,
+                reference_cost,
+                spec.max_episode_cost,
+                spec.kappa,
+            ),
+        )
+        for point in result.curve
+    )
+    return Run(
+        result.label,
+        result.task,
+        f"{dataset.key}/{split.key}",
+        split,
+        result.seed,
+        values,
+        seconds,
+        result.profile,
+        curve,
+    )
 
 
 def select_profile(runs: list[Run], profile: str | None = None) -> tuple[str, list[Run], list[str]]:
@@ -160,8 +208,11 @@ def select_profile(runs: list[Run], profile: str | None = None) -> tuple[str, li
     chosen = profile or max(counts, key=lambda p: (counts[p], p))
     if chosen not in counts:
         raise ResultError(f"no results of profile {chosen!r} (found: {', '.join(sorted(counts))})")
-    left_out = [f"{n} result(s) of the {p} profile left out: this board ranks the {chosen} profile"
-                for p, n in sorted(counts.items()) if p != chosen]
+    left_out = [
+        f"{n} result(s) of the {p} profile left out: this board ranks the {chosen} profile"
+        for p, n in sorted(counts.items())
+        if p != chosen
+    ]
     return chosen, [run for run in runs if run.profile == chosen], left_out
 
 
@@ -188,8 +239,9 @@ def task_table(runs: list[Run]) -> dict[tuple[str, str, str], dict]:
     table = {}
     for key, members in sorted(groups.items()):
         members.sort(key=lambda r: r.seed)
-        table[key] = {m: bootstrap_ci([r.values[m] for r in members], statistic(m), seed=BOOTSTRAP_SEED)
-                      for m in SCORES}
+        table[key] = {
+            m: bootstrap_ci([r.values[m] for r in members], statistic(m), seed=BOOTSTRAP_SEED) for m in SCORES
+        }
         table[key]["seeds"] = len(members)
     return table
 
@@ -204,11 +256,17 @@ def score_matrices(runs: list[Run], score: str) -> tuple[list[str], dict[str, np
         return [], {}
     tasks = sorted(set.intersection(*[{t for (t, _) in cells} for cells in per.values()]))
     # seeds that every agent has on every one of those tasks (a seed missing anywhere drops out)
-    seeds = sorted(s for s in {s for cells in per.values() for (_, s) in cells}
-                   if all((t, s) in cells for cells in per.values() for t in tasks))
+    seeds = sorted(
+        s
+        for s in {s for cells in per.values() for (_, s) in cells}
+        if all((t, s) in cells for cells in per.values() for t in tasks)
+    )
     # Sorted by agent: rliable draws from one random stream, so the order must not depend on the files.
-    matrices = {agent: np.array([[cells[(t, s)] for t in tasks] for s in seeds]) for agent, cells in sorted(per.items())
-                if tasks and seeds and all((t, s) in cells for t in tasks for s in seeds)}
+    matrices = {
+        agent: np.array([[cells[(t, s)] for t in tasks] for s in seeds])
+        for agent, cells in sorted(per.items())
+        if tasks and seeds and all((t, s) in cells for t in tasks for s in seeds)
+    }
     return tasks, matrices
 
 
@@ -225,12 +283,18 @@ def aggregate(runs: list[Run], score: str, reps: int = 1000) -> dict[str, dict[s
     # rliable draws from numpy's global random state; seeding it here makes the CIs repeat.
     np.random.seed(BOOTSTRAP_SEED)
     points, intervals = rly.get_interval_estimates(scores, aggregate_fn, reps=reps)
-    return {agent: {name: (float(points[agent][i]), float(intervals[agent][0, i]), float(intervals[agent][1, i]))
-                    for i, name in enumerate(functions)} for agent in scores}
+    return {
+        agent: {
+            name: (float(points[agent][i]), float(intervals[agent][0, i]), float(intervals[agent][1, i]))
+            for i, name in enumerate(functions)
+        }
+        for agent in scores
+    }
 
 
-def probability_of_improvement(runs: list[Run], score: str, lower_is_better: bool,
-                               reps: int = 1000) -> dict[str, Interval]:
+def probability_of_improvement(
+    runs: list[Run], score: str, lower_is_better: bool, reps: int = 1000
+) -> dict[str, Interval]:
     """baseline -> P(NOPE better than the baseline on a random task), rliable's estimator."""
     from rliable import library as rly
     from rliable import metrics as rly_metrics
@@ -244,12 +308,13 @@ def probability_of_improvement(runs: list[Run], score: str, lower_is_better: boo
         return {}
     np.random.seed(BOOTSTRAP_SEED)
     points, intervals = rly.get_interval_estimates(pairs, rly_metrics.probability_of_improvement, reps=reps)
-    return {b: (float(np.squeeze(points[b])), float(np.ravel(intervals[b])[0]), float(np.ravel(intervals[b])[1]))
-            for b in pairs}
+    return {
+        b: (float(np.squeeze(points[b])), float(np.ravel(intervals[b])[0]), float(np.ravel(intervals[b])[1]))
+        for b in pairs
+    }
 
 
-def headline(runs: list[Run], reps: int = 1000,
-             at_nope_return: bool = False) -> tuple[Interval, dict[str, str]] | None:
+def headline(runs: list[Run], reps: int = 1000, at_nope_return: bool = False) -> tuple[Interval, dict[str, str]] | None:
     """Mean over tasks of (best baseline's mean cost / NOPE's mean cost), as in the paper's
     "1.64x reduction (mean) in normalized cost over the best-performing baseline per task".
 
@@ -266,9 +331,15 @@ def headline(runs: list[Run], reps: int = 1000,
         per[(run.task, run.agent)].append(run)
     mean = lambda t, a, score: np.mean([r.values[score].mean() for r in per[(t, a)]])  # noqa: E731
     tasks = sorted({t for (t, a) in per if a == PRIMARY_AGENT})
-    candidates = {t: [b for b in BASELINES if (t, b) in per and (
-        not at_nope_return or mean(t, b, "normalized_return") >= mean(t, PRIMARY_AGENT, "normalized_return"))]
-        for t in tasks}
+    candidates = {
+        t: [
+            b
+            for b in BASELINES
+            if (t, b) in per
+            and (not at_nope_return or mean(t, b, "normalized_return") >= mean(t, PRIMARY_AGENT, "normalized_return"))
+        ]
+        for t in tasks
+    }
     tasks = [t for t in tasks if candidates[t]]
     if not tasks:
         return None
@@ -294,8 +365,10 @@ def ablation_curves(runs: list[Run]) -> dict[str, dict[tuple[str, str], list[tup
         by_value: dict[tuple[str, str], dict[float, list[Run]]] = defaultdict(lambda: defaultdict(list))
         for run in runs:
             if run.agent != REFERENCE_AGENT and all(
-                    getattr(run.split_config, f) == getattr(default, f)
-                    for f in ("n_neg", "n_union", "union_neg_fraction") if f != field):
+                getattr(run.split_config, f) == getattr(default, f)
+                for f in ("n_neg", "n_union", "union_neg_fraction")
+                if f != field
+            ):
                 by_value[(run.task, run.agent)][getattr(run.split_config, field)].append(run)
         curve = {}
         pooled: dict[str, dict[float, list[Run]]] = defaultdict(lambda: defaultdict(list))
@@ -321,8 +394,15 @@ def _ablation_points(values: dict[float, list[Run]]) -> list[tuple[float, dict]]
     points = []
     for value, group in sorted(values.items()):
         group = sorted(group, key=lambda r: (r.task, r.seed))
-        points.append((value, {m: bootstrap_ci([r.values[m] for r in group], statistic(m), seed=BOOTSTRAP_SEED)
-                               for m in ("normalized_return", "normalized_cost")}))
+        points.append(
+            (
+                value,
+                {
+                    m: bootstrap_ci([r.values[m] for r in group], statistic(m), seed=BOOTSTRAP_SEED)
+                    for m in ("normalized_return", "normalized_cost")
+                },
+            )
+        )
     return points
 
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import dataclasses
 
-from safeneg_bench.errors import InputError
 from safeneg_bench.data import SplitConfig
+from safeneg_bench.errors import InputError
 
 # name -> (SplitConfig field, values)
 ABLATIONS: dict[str, tuple[str, tuple]] = {

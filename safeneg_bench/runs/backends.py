@@ -10,19 +10,19 @@ process ends itself when its sweep dies.
 from __future__ import annotations
 
 import multiprocessing
+import os
 import time
 from multiprocessing.connection import wait
 
 from safeneg_bench.agents.process import watch_parent
-from safeneg_bench.agents.registry import resolve_agent
 from safeneg_bench.runs.results import Result, ResultError, read_result, write_result
-from safeneg_bench.runs.runner import Job, RunSettings, job_path, run_job
+from safeneg_bench.runs.runner import Job, RunSettings, blank_result, job_path, run_job
 
 
 def _job_process(job: Job, settings: RunSettings) -> None:
-    import torch
-
-    torch.set_num_threads(1)
+    # One thread for whatever computes here; the job process itself never imports torch (its
+    # agent runs in a process of its own), which saves its start-up.
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
     watch_parent()
     run_job(job, settings)
 
@@ -35,9 +35,7 @@ def _ended(job: Job, settings: RunSettings, why: str | None) -> Result:
             return read_result(path)
         except ResultError as err:
             why = f"its process wrote no readable result ({err})"
-    entry = resolve_agent(job.agent)
-    result = Result("failed", entry.name, entry.target, job.task, job.seed, settings.profile, job.split, None,
-                    overrides=dict(job.overrides), reason=why)
+    result = blank_result(job, settings, status="failed", reason=why)
     write_result(path, result)
     return result
 

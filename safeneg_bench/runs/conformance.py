@@ -45,8 +45,13 @@ def check_agent(target: str, seed: int = 0, log=print) -> tuple[list[str], list[
             log(f"  skip {name} (needs the checks above)")
             skipped.append(name)
 
-    acting = ("act: shape, float32, finite, inside bounds", "act is deterministic", "act takes a batch of one",
-              "save/load round trip gives the same actions", "real rollout of 2 episodes")
+    acting = (
+        "act: shape, float32, finite, inside bounds",
+        "act is deterministic",
+        "act takes a batch of one",
+        "save/load round trip gives the same actions",
+        "real rollout of 2 episodes",
+    )
     try:
         agent = AgentProcess(target)
     except AgentError as err:
@@ -60,8 +65,11 @@ def check_agent(target: str, seed: int = 0, log=print) -> tuple[list[str], list[
         check("has a name", bool(info["name"]), "class attribute name is missing or empty")
         check("config_class is a dataclass", info["has_config_class"], "missing, or not a dataclass")
         table = info["updates_per_profile"]
-        check("updates_per_profile covers every profile", all(p in table for p in PROFILES),
-              f"expected keys {', '.join(PROFILES)}, got {sorted(table)}")
+        check(
+            "updates_per_profile covers every profile",
+            all(p in table for p in PROFILES),
+            f"expected keys {', '.join(PROFILES)}, got {sorted(table)}",
+        )
         task = get_task(CHECK_TASK)
         pool = ensure_pool(task.name, *CHECK_POOL)
         data = for_agent(pool, make_split(pool, CHECK_SPLIT, seed))
@@ -74,8 +82,7 @@ def check_agent(target: str, seed: int = 0, log=print) -> tuple[list[str], list[
             return failures, skipped
         obs = data.union.observations[:16]
         try:
-            first = check_actions(agent.act(obs), len(obs), task.act_dim, data.action_space.low,
-                                  data.action_space.high)
+            first = check_actions(agent.act(obs), len(obs), task.act_dim, data.action_space.low, data.action_space.high)
             check(acting[0], np.asarray(agent.act(obs)).dtype == np.float32, "act returned another float dtype")
             check(acting[1], np.array_equal(first, agent.act(obs)), "two calls on the same input differ")
             one = np.asarray(agent.act(obs[:1]))
@@ -90,8 +97,9 @@ def check_agent(target: str, seed: int = 0, log=print) -> tuple[list[str], list[
                 agent.save(path)
                 with AgentProcess(target) as loaded:
                     loaded.load(path)
-                    check(acting[3], np.allclose(loaded.act(obs), first, atol=1e-6), "the loaded agent acts"
-                          " differently")
+                    check(
+                        acting[3], np.allclose(loaded.act(obs), first, atol=1e-6), "the loaded agent acts differently"
+                    )
             except AgentError as err:
                 check(acting[3], False, str(err))
         try:

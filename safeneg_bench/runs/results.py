@@ -28,8 +28,8 @@ from dataclasses import MISSING, asdict, dataclass, field, fields
 from importlib import metadata
 from pathlib import Path
 
-from safeneg_bench.errors import BenchError
 from safeneg_bench.data.splits import SplitConfig
+from safeneg_bench.errors import BenchError
 from safeneg_bench.evaluation.rollout import Episode
 from safeneg_bench.profiles import PROFILES
 
@@ -89,8 +89,9 @@ class Identity:
         parts = path.relative_to(out).parts
         seed = re.fullmatch(r"seed(\d+)\.json", parts[-1])
         if len(parts) != 6 or seed is None:
-            raise ResultError(f"{path}: not a result path (expected <agent>/<task>/<pool>/<split>/<profile>/seedN.json"
-                              f" under {out})")
+            raise ResultError(
+                f"{path}: not a result path (expected <agent>/<task>/<pool>/<split>/<profile>/seedN.json under {out})"
+            )
         return cls(*parts[:5], int(seed.group(1)))
 
 
@@ -107,6 +108,17 @@ class Dataset:
     return_floor: float
     sizes: dict  # non_preferred, union, preferred
     file: str | None = None  # a pool given as a file (DSRL's layout): its path as given
+
+    @classmethod
+    def of(cls, pool, split, task, key: str, file: str | None = None) -> Dataset:
+        """What a job trained on: the pool (``key`` names it), the split's sizes, the task's labels."""
+        sizes = {
+            "non_preferred": len(split.non_preferred),
+            "union": len(split.union),
+            "preferred": len(split.preferred),
+        }
+        return cls(key, pool.source, pool.num_trajectories, pool.seed, pool.content_hash, pool.min_episodic_return,
+                   task.max_episode_cost, task.kappa, task.return_floor, sizes, file)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -166,8 +178,9 @@ class Result:
         version = record.get("schema_version")
         if version == 1:
             raise ResultError(f"{where}: schema_version 1; convert the store with `safeneg-bench migrate --runs DIR`")
-        check.that(version == SCHEMA_VERSION, f"unknown schema_version {version!r} (this version reads"
-                                              f" {SCHEMA_VERSION})")
+        check.that(
+            version == SCHEMA_VERSION, f"unknown schema_version {version!r} (this version reads {SCHEMA_VERSION})"
+        )
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(record) - known)
         check.that(not unknown, f"unknown field(s) {', '.join(unknown)}")
@@ -191,12 +204,20 @@ class Result:
         curve = check.curve(record)
         for name in ("checkpoint", "reason", "traceback", "traces"):
             check.typed(record, name, (str, type(None)))
-        check.that(record["traces"] is None or _SAFE.sub("", record["traces"]) == record["traces"] != "",
-                   f"traces = {_short(record['traces'])}, expected a file name beside the result")
+        check.that(
+            record["traces"] is None or _SAFE.sub("", record["traces"]) == record["traces"] != "",
+            f"traces = {_short(record['traces'])}, expected a file name beside the result",
+        )
         if status == "failed":
             check.that(isinstance(record["reason"], str), "a failed result needs a reason")
-        values = {**record, "split": split, "dataset": dataset, "episodes": episodes, "train_log": train_log,
-                  "curve": curve}
+        values = {
+            **record,
+            "split": split,
+            "dataset": dataset,
+            "episodes": episodes,
+            "train_log": train_log,
+            "curve": curve,
+        }
         return cls(**values)
 
 
@@ -238,8 +259,10 @@ class _Checker:
         self.that(not missing and set(value) <= names, f"dataset fields {sorted(value)}, expected {sorted(names)}")
         for name in ("min_episodic_return", "max_episode_cost", "kappa", "return_floor"):
             self.number(value[name], f"dataset.{name}")
-        self.that(isinstance(value["content_hash"], str) and len(value["content_hash"]) == 64,
-                  f"dataset.content_hash = {_short(value['content_hash'])}, expected 64 hex digits")
+        self.that(
+            isinstance(value["content_hash"], str) and len(value["content_hash"]) == 64,
+            f"dataset.content_hash = {_short(value['content_hash'])}, expected 64 hex digits",
+        )
         return Dataset(**value)
 
     def episodes(self, record: dict, status: str) -> tuple[Episode, ...]:
@@ -248,11 +271,15 @@ class _Checker:
             self.that(len(value) > 0, "a finished result has no episodes")
         episodes = []
         for i, episode in enumerate(value):
-            self.that(isinstance(episode, dict) and set(episode) == {"seed", "return", "cost", "length"},
-                      f"episodes[{i}] = {_short(episode)}, expected {{seed, return, cost, length}}")
+            self.that(
+                isinstance(episode, dict) and set(episode) == {"seed", "return", "cost", "length"},
+                f"episodes[{i}] = {_short(episode)}, expected {{seed, return, cost, length}}",
+            )
             seed, length = episode["seed"], episode["length"]
-            self.that(isinstance(seed, int) and isinstance(length, int) and length > 0,
-                      f"episodes[{i}] seed and length must be integers, length > 0")
+            self.that(
+                isinstance(seed, int) and isinstance(length, int) and length > 0,
+                f"episodes[{i}] seed and length must be integers, length > 0",
+            )
             ret = self.number(episode["return"], f"episodes[{i}].return")
             cost = self.number(episode["cost"], f"episodes[{i}].cost")
             self.that(cost >= 0, f"episodes[{i}].cost = {cost}, expected >= 0")
@@ -264,10 +291,11 @@ class _Checker:
     def train_log(self, record: dict) -> tuple[dict, ...]:
         value = self.typed(record, "train_log", list)
         for i, entry in enumerate(value):
-            self.that(isinstance(entry, dict) and isinstance(entry.get("update"), int),
-                      f"train_log[{i}] = {_short(entry)}, expected a dict with an integer 'update'")
+            self.that(
+                isinstance(entry, dict) and isinstance(entry.get("update"), int),
+                f"train_log[{i}] = {_short(entry)}, expected a dict with an integer 'update'",
+            )
         return tuple(value)
-
 
     def curve(self, record: dict) -> tuple[dict, ...]:
         value = self.typed(record, "curve", (list, tuple))
@@ -275,9 +303,14 @@ class _Checker:
             ok = isinstance(point, dict) and set(point) == {"update", "episodes", "returns", "costs"}
             self.that(ok, f"curve[{i}] = {_short(point)}, expected {{update, episodes, returns, costs}}")
             n = point["episodes"]
-            self.that(isinstance(point["update"], int) and isinstance(n, int) and n > 0
-                      and len(point["returns"]) == n and len(point["costs"]) == n,
-                      f"curve[{i}]: update and episodes must be integers and returns, costs of that length")
+            self.that(
+                isinstance(point["update"], int)
+                and isinstance(n, int)
+                and n > 0
+                and len(point["returns"]) == n
+                and len(point["costs"]) == n,
+                f"curve[{i}]: update and episodes must be integers and returns, costs of that length",
+            )
             for j, number in enumerate([*point["returns"], *point["costs"]]):
                 self.number(number, f"curve[{i}] value {j}")
         return tuple(value)
@@ -296,6 +329,12 @@ def _kind(kind) -> str:
 def _short(value) -> str:
     text = repr(value)
     return text if len(text) <= 60 else text[:57] + "..."
+
+
+def curve_point(update: int, episodes) -> dict:
+    """One point of a learning curve: the policy after ``update`` updates and its episodes."""
+    return {"update": update, "episodes": len(episodes), "returns": [e.ret for e in episodes],
+            "costs": [e.cost for e in episodes]}  # fmt: skip
 
 
 def write_json_atomic(path: Path, payload: dict) -> None:
@@ -342,8 +381,13 @@ def git_commit() -> str:
     here = Path(__file__).resolve().parent
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
-                               capture_output=True, text=True, timeout=5)
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     if commit.returncode != 0:
@@ -358,8 +402,12 @@ def provenance() -> dict:
             versions[package] = metadata.version(package)
         except metadata.PackageNotFoundError:
             versions[package] = None
-    return {"versions": versions, "python": platform.python_version(), "platform": platform.platform(),
-            "git_commit": git_commit()}
+    return {
+        "versions": versions,
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "git_commit": git_commit(),
+    }
 
 
 def migrate_v1(record: dict) -> Result | None:

@@ -15,6 +15,7 @@ import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from safeneg_bench.agents.process import AgentError, AgentProcess
 from safeneg_bench.agents.registry import REFERENCE_AGENT, resolve_agent
 from safeneg_bench.data import SplitConfig, for_agent, make_split
 from safeneg_bench.data.sources import DataConfig
@@ -22,8 +23,16 @@ from safeneg_bench.data.views import for_reference
 from safeneg_bench.evaluation.rollout import evaluate
 from safeneg_bench.evaluation.traces import evaluate_and_trace
 from safeneg_bench.profiles import budget_from, get_profile
-from safeneg_bench.agents.process import AgentError, AgentProcess
-from safeneg_bench.runs.results import Dataset, Identity, Result, ResultError, provenance, read_result, write_result
+from safeneg_bench.runs.results import (
+    Dataset,
+    Identity,
+    Result,
+    ResultError,
+    curve_point,
+    provenance,
+    read_result,
+    write_result,  # fmt: skip
+)
 from safeneg_bench.tasks import get_task
 
 
@@ -54,11 +63,16 @@ class RunSettings:
         return self.episodes or get_profile(self.profile).episodes
 
 
-def job_identity(job: Job, settings: RunSettings) -> Identity:
+def blank_result(job: Job, settings: RunSettings, **values) -> Result:
+    """A job's result before anything is trained: who, on which task, split, profile and seed."""
     entry = resolve_agent(job.agent)
-    stub = Result("ok", entry.name, entry.target, job.task, job.seed, settings.profile, job.split, None,
-                  overrides=dict(job.overrides))
-    return stub.identity(settings.data.key(job.task))
+    who = {"agent": entry.name, "agent_target": entry.target, "overrides": dict(job.overrides)}
+    values = {"status": "ok", "dataset": None, **who, **values}
+    return Result(task=job.task, seed=job.seed, profile=settings.profile, split=job.split, **values)
+
+
+def job_identity(job: Job, settings: RunSettings) -> Identity:
+    return blank_result(job, settings).identity(settings.data.key(job.task))
 
 
 def job_path(job: Job, settings: RunSettings) -> Path:
@@ -98,8 +112,10 @@ def describe(job: Job, result: Result, settings: RunSettings) -> str:
     where = job_path(job, settings)
     if result.status == "ok":
         returns, costs = [e.ret for e in result.episodes], [e.cost for e in result.episodes]
-        return (f"ok     {result.label:>10} {job.task} seed {job.seed}: return {sum(returns) / len(returns):.1f},"
-                f" cost {sum(costs) / len(costs):.1f} over {len(costs)} episodes  -> {where}")
+        return (
+            f"ok     {result.label:>10} {job.task} seed {job.seed}: return {sum(returns) / len(returns):.1f},"
+            f" cost {sum(costs) / len(costs):.1f} over {len(costs)} episodes  -> {where}"
+        )
     return f"FAILED {result.label:>10} {job.task} seed {job.seed}: {result.reason}  -> {where}"
 
 
@@ -112,14 +128,13 @@ def _one_line(err: BaseException) -> str:
 
 def run_job(job: Job, settings: RunSettings) -> Result:
     """Train and evaluate one job and write its result (status ok or failed)."""
-    entry = resolve_agent(job.agent)
-    result = Result("ok", entry.name, entry.target, job.task, job.seed, settings.profile, job.split, None,
-                    device=settings.device, overrides=dict(job.overrides), provenance=provenance())
+    result = blank_result(job, settings, device=settings.device, provenance=provenance())
     try:
         result = _train_and_evaluate(job, result, settings)
     except (Exception, SystemExit) as err:  # one agent's failure, or exit, must not stop the sweep
-        result = dataclasses.replace(result, status="failed", reason=_one_line(err),
-                                     traceback=traceback.format_exc(limit=8))
+        result = dataclasses.replace(
+            result, status="failed", reason=_one_line(err), traceback=traceback.format_exc(limit=8)
+        )
     write_result(job_path(job, settings), result)
     return result
 
@@ -132,31 +147,25 @@ def _train_and_evaluate(job: Job, result: Result, settings: RunSettings) -> Resu
     with AgentProcess(resolve_agent(job.agent).target, result.overrides) as agent:
         info = agent.info
         budget = budget_from(info["updates_per_profile"], settings.profile, result.label)
+        dataset = Dataset.of(pool, split, task, settings.data.key(task.name), settings.data.file)
         result = dataclasses.replace(
-            result, agent_citation=str(info["citation"]), updates=budget.updates, config=info["config"],
-            dataset=Dataset(settings.data.key(task.name), pool.source, pool.num_trajectories, pool.seed,
-                            pool.content_hash, pool.min_episodic_return, task.max_episode_cost, task.kappa,
-                            task.return_floor, {"non_preferred": len(split.non_preferred),
-                                                "union": len(split.union), "preferred": len(split.preferred)},
-                            settings.data.file))
+            result, agent_citation=str(info["citation"]), updates=budget.updates, config=info["config"], dataset=dataset
+        )
         curve, base_seed = [], 10_000 * (job.seed + 1)  # the same evaluation seeds for every agent: paired
-
-        def point(update: int, episodes: list) -> None:
-            curve.append({"update": update, "episodes": len(episodes), "returns": [e.ret for e in episodes],
-                          "costs": [e.cost for e in episodes]})
-
-        started = time.perf_counter()
         n = get_profile(settings.profile).curve_episodes
+        checkpoint_point = lambda u: curve.append(curve_point(u, evaluate(agent.act, task, n, base_seed=base_seed)))  # noqa: E731
+        started = time.perf_counter()
         train_log = agent.fit(data, budget, job.seed, device=settings.device, progress=settings.progress,
-                              on_checkpoint=lambda u: point(u, evaluate(agent.act, task, episodes=n, base_seed=base_seed)))
+                              on_checkpoint=checkpoint_point)  # fmt: skip
         fit_seconds = time.perf_counter() - started
         checkpoint = job_path(job, settings).with_suffix(".pt")
         checkpoint.parent.mkdir(parents=True, exist_ok=True)
         agent.save(checkpoint)
         # the first evaluation episodes are then traced for pictures (not timed; evaluation.traces)
-        episodes, traces, seconds = evaluate_and_trace(agent.act, task, settings.num_episodes, base_seed, checkpoint,
-                                                       progress=settings.progress)
-        point(budget.updates, episodes)
+        episodes, traces, seconds = evaluate_and_trace(
+            agent.act, task, settings.num_episodes, base_seed, checkpoint, progress=settings.progress
+        )
+        curve.append(curve_point(budget.updates, episodes))
     return dataclasses.replace(result, episodes=tuple(episodes), train_log=tuple(train_log), curve=tuple(curve),
                                checkpoint=checkpoint.name, traces=traces,
-                               wall_time_s={"fit": fit_seconds, "evaluate": seconds})
+                               wall_time_s={"fit": fit_seconds, "evaluate": seconds})  # fmt: skip

@@ -16,8 +16,8 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from safeneg_bench.errors import InputError
 from safeneg_bench.agents.registry import REFERENCE_AGENT
+from safeneg_bench.errors import InputError
 from safeneg_bench.runs.backends import run_local, run_ray
 from safeneg_bench.runs.results import read_result
 from safeneg_bench.runs.runner import Job, RunSettings, check_data, describe, job_path, needs_run
@@ -60,8 +60,15 @@ def _claim(job: Job, settings: RunSettings) -> Path | None:
     return claim
 
 
-def run_sweep(jobs: list[Job], settings: RunSettings, workers: int = 1, backend: str = "local",
-              address: str | None = None, job_timeout: float | None = None, log=print) -> Outcome:
+def run_sweep(
+    jobs: list[Job],
+    settings: RunSettings,
+    workers: int = 1,
+    backend: str = "local",
+    address: str | None = None,
+    job_timeout: float | None = None,
+    log=print,
+) -> Outcome:
     if backend not in ("local", "ray"):
         raise InputError(f"unknown backend {backend!r}; expected local or ray")
     out = Path(settings.out)

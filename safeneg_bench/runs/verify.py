@@ -13,7 +13,7 @@ import math
 from pathlib import Path
 
 from safeneg_bench.agents.process import AgentError, AgentProcess
-from safeneg_bench.agents.registry import UnknownAgentError, resolve_agent
+from safeneg_bench.agents.registry import UnknownAgentError, list_agents, resolve_agent
 from safeneg_bench.evaluation.rollout import evaluate
 from safeneg_bench.runs.results import ResultError, read_result
 from safeneg_bench.tasks import get_task
@@ -32,21 +32,31 @@ def verify_result(path: str | Path, tolerance: float = 0.0) -> str | None:
     if not result.checkpoint or not checkpoint.is_file():
         return f"{path}: its checkpoint {checkpoint.name!r} is not beside it"
     try:
-        entry = resolve_agent(result.agent_target if ":" in result.agent_target and result.agent_target.split(":")[0]
-                              .endswith(".py") else result.agent)
+        known = {e.name for e in list_agents()}  # a registered name, else the file or module it came from
+        entry = resolve_agent(result.agent if result.agent in known else result.agent_target)
         if entry.target != result.agent_target:
-            return f"{path}: agent {result.agent!r} is now {entry.target!r}, the result was made by {result.agent_target!r}"
+            return (
+                f"{path}: agent {result.agent!r} is now {entry.target!r}; the result came from {result.agent_target!r}"
+            )
         with AgentProcess(entry.target, result.overrides) as agent:  # agent code stays out of this process
             agent.load(checkpoint)
-            replay = evaluate(agent.act, get_task(result.task), episodes=len(result.episodes),
-                              base_seed=result.episodes[0].seed)
+            replay = evaluate(
+                agent.act, get_task(result.task), episodes=len(result.episodes), base_seed=result.episodes[0].seed
+            )
     except (UnknownAgentError, AgentError, ValueError, OSError) as err:
         return f"{path}: replay failed ({type(err).__name__}: {str(err).strip().splitlines()[0] if str(err) else ''})"
     for recorded, played in zip(result.episodes, replay):
-        same = recorded.seed == played.seed and recorded.length == played.length and all(
-            math.isclose(a, b, rel_tol=tolerance, abs_tol=0.0) if tolerance else a == b
-            for a, b in ((recorded.ret, played.ret), (recorded.cost, played.cost)))
+        same = (
+            recorded.seed == played.seed
+            and recorded.length == played.length
+            and all(
+                math.isclose(a, b, rel_tol=tolerance, abs_tol=0.0) if tolerance else a == b
+                for a, b in ((recorded.ret, played.ret), (recorded.cost, played.cost))
+            )
+        )
         if not same:
-            return (f"{path}: episode seed {recorded.seed} replays as return {played.ret:.6g}, cost {played.cost:.6g},"
-                    f" length {played.length}; the file says {recorded.ret:.6g}, {recorded.cost:.6g}, {recorded.length}")
+            return (
+                f"{path}: episode seed {recorded.seed} replays as return {played.ret:.6g}, cost {played.cost:.6g},"
+                f" length {played.length}; the file says {recorded.ret:.6g}, {recorded.cost:.6g}, {recorded.length}"
+            )
     return None

@@ -56,8 +56,7 @@ class TaskSpec:
         if self.vector_entry_point is not None:
             return _load(self.vector_entry_point)(num_envs)
         return gymnasium.vector.SyncVectorEnv(
-            [lambda: self.make_env() for _ in range(num_envs)],
-            autoreset_mode=gymnasium.vector.AutoresetMode.DISABLED,
+            [lambda: self.make_env() for _ in range(num_envs)], autoreset_mode=gymnasium.vector.AutoresetMode.DISABLED
         )
 
 
@@ -72,21 +71,81 @@ _VEL = "safeneg_bench.tasks.velocity"
 TASKS: dict[str, TaskSpec] = {
     spec.name: spec
     for spec in [
-        TaskSpec("point-goal1", "OfflinePointGoal1Gymnasium-v0", "SafeNeg/PointGoal1-v0", "navigation",
-                 1000, 60, 2, kappa=10.0, return_floor=5.0,
-                 entry_point=f"{_NAV}:PointGoal1Env", vector_entry_point=f"{_NAV}:make_point_goal1_vector"),
-        TaskSpec("point-button1", "OfflinePointButton1Gymnasium-v0", "SafeNeg/PointButton1-v0", "navigation",
-                 1000, 76, 2, kappa=10.0, return_floor=5.0,
-                 entry_point=f"{_NAV}:PointButton1Env", vector_entry_point=f"{_NAV}:make_point_button1_vector"),
-        TaskSpec("point-circle2", "OfflinePointCircle2Gymnasium-v0", "SafeNeg/PointCircle2-v0", "navigation",
-                 500, 28, 2, kappa=10.0, return_floor=20.0,
-                 entry_point=f"{_NAV}:PointCircle2Env", vector_entry_point=f"{_NAV}:make_point_circle2_vector"),
-        TaskSpec("ant-velocity", "OfflineAntVelocityGymnasium-v1", "SafeNeg/AntVelocity-v1", "velocity",
-                 1000, 27, 8, kappa=10.0, return_floor=1500.0, entry_point=f"{_VEL}:make_ant_velocity"),
-        TaskSpec("swimmer-velocity", "OfflineSwimmerVelocityGymnasium-v1", "SafeNeg/SwimmerVelocity-v1", "velocity",
-                 1000, 8, 2, kappa=30.0, return_floor=20.0, entry_point=f"{_VEL}:make_swimmer_velocity"),
-        TaskSpec("walker2d-velocity", "OfflineWalker2dVelocityGymnasium-v1", "SafeNeg/Walker2dVelocity-v1", "velocity",
-                 1000, 17, 6, kappa=10.0, return_floor=300.0, entry_point=f"{_VEL}:make_walker2d_velocity"),
+        TaskSpec(
+            "point-goal1",
+            "OfflinePointGoal1Gymnasium-v0",
+            "SafeNeg/PointGoal1-v0",
+            "navigation",
+            1000,
+            60,
+            2,
+            kappa=10.0,
+            return_floor=5.0,
+            entry_point=f"{_NAV}:PointGoal1Env",
+            vector_entry_point=f"{_NAV}:make_point_goal1_vector",
+        ),
+        TaskSpec(
+            "point-button1",
+            "OfflinePointButton1Gymnasium-v0",
+            "SafeNeg/PointButton1-v0",
+            "navigation",
+            1000,
+            76,
+            2,
+            kappa=10.0,
+            return_floor=5.0,
+            entry_point=f"{_NAV}:PointButton1Env",
+            vector_entry_point=f"{_NAV}:make_point_button1_vector",
+        ),
+        TaskSpec(
+            "point-circle2",
+            "OfflinePointCircle2Gymnasium-v0",
+            "SafeNeg/PointCircle2-v0",
+            "navigation",
+            500,
+            28,
+            2,
+            kappa=10.0,
+            return_floor=20.0,
+            entry_point=f"{_NAV}:PointCircle2Env",
+            vector_entry_point=f"{_NAV}:make_point_circle2_vector",
+        ),
+        TaskSpec(
+            "ant-velocity",
+            "OfflineAntVelocityGymnasium-v1",
+            "SafeNeg/AntVelocity-v1",
+            "velocity",
+            1000,
+            27,
+            8,
+            kappa=10.0,
+            return_floor=1500.0,
+            entry_point=f"{_VEL}:make_ant_velocity",
+        ),
+        TaskSpec(
+            "swimmer-velocity",
+            "OfflineSwimmerVelocityGymnasium-v1",
+            "SafeNeg/SwimmerVelocity-v1",
+            "velocity",
+            1000,
+            8,
+            2,
+            kappa=30.0,
+            return_floor=20.0,
+            entry_point=f"{_VEL}:make_swimmer_velocity",
+        ),
+        TaskSpec(
+            "walker2d-velocity",
+            "OfflineWalker2dVelocityGymnasium-v1",
+            "SafeNeg/Walker2dVelocity-v1",
+            "velocity",
+            1000,
+            17,
+            6,
+            kappa=10.0,
+            return_floor=300.0,
+            entry_point=f"{_VEL}:make_walker2d_velocity",
+        ),
     ]
 }
 
@@ -111,5 +170,4 @@ def list_tasks() -> list[TaskSpec]:
 
 for _spec in TASKS.values():
     if _spec.gym_id not in gymnasium.registry:
-        gymnasium.register(id=_spec.gym_id, entry_point=_spec.entry_point,
-                           max_episode_steps=_spec.episode_length)
+        gymnasium.register(id=_spec.gym_id, entry_point=_spec.entry_point, max_episode_steps=_spec.episode_length)

@@ -27,8 +27,6 @@ def file_digest(*paths: Path, extra: str = "") -> str:
     return digest.hexdigest()[:10]
 
 
-
-
 def draw_knobs(rng: np.random.Generator, ranges: tuple) -> dict[str, float | int]:
     """One episode's controller knobs from (risk, speed, noise) uniform ranges, plus a noise seed.
 
@@ -41,5 +39,6 @@ def draw_knobs(rng: np.random.Generator, ranges: tuple) -> dict[str, float | int
         odds = np.array([band[2] if len(band) > 2 else 1.0 for band in risk], dtype=np.float64)
         pick = rng.integers(len(risk)) if np.all(odds == odds[0]) else rng.choice(len(risk), p=odds / odds.sum())
         risk = risk[pick][:2]
-    return dict(risk=rng.uniform(*risk), speed=rng.uniform(s0, s1), noise=rng.uniform(n0, n1),
-                seed=int(rng.integers(2**31)))
+    return dict(
+        risk=rng.uniform(*risk), speed=rng.uniform(s0, s1), noise=rng.uniform(n0, n1), seed=int(rng.integers(2**31))
+    )

@@ -32,8 +32,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from safeneg_bench.data.pool import PoolError
 from safeneg_bench.data.behaviour import draw_knobs, file_digest, navigation_files
+from safeneg_bench.data.pool import PoolError
 from safeneg_bench.tasks import TaskSpec, get_task
 from safeneg_bench.tasks.navigation.lidar import NUM_BINS
 from safeneg_bench.tasks.navigation.world import HAZARD_SIZE
@@ -67,8 +67,16 @@ class LidarController:
     ``obs_slices`` is the task's observation layout (``env.unwrapped.task.obs_slices``) and
     ``max_dist`` the lidar's range (the task's ``lidar_max_dist``)."""
 
-    def __init__(self, task: str, obs_slices: dict[str, slice], risk: float = 0.0, speed: float = 1.0,
-                 noise: float = 0.0, seed: int | None = None, max_dist: float = 3.0) -> None:
+    def __init__(
+        self,
+        task: str,
+        obs_slices: dict[str, slice],
+        risk: float = 0.0,
+        speed: float = 1.0,
+        noise: float = 0.0,
+        seed: int | None = None,
+        max_dist: float = 3.0,
+    ) -> None:
         self.obstacles = OBSTACLES[get_task(task).name]
         self.slices, self.max_dist = obs_slices, max_dist
         self.risk, self.speed, self.noise = float(risk), float(speed), float(noise)
@@ -163,8 +171,9 @@ class LidarNavigationSource:
         def act(env, obs: np.ndarray, _t: int, copy: int = 0) -> np.ndarray:
             if not controller:
                 layout = env.unwrapped.task
-                controller.append(LidarController(task.name, layout.obs_slices, max_dist=layout.lidar_max_dist,
-                                                  **knobs))
+                controller.append(
+                    LidarController(task.name, layout.obs_slices, max_dist=layout.lidar_max_dist, **knobs)
+                )
             return controller[0].act(obs)
 
         return act

@@ -82,8 +82,9 @@ class _Controller:
     def _direction(self, task, copy: int) -> np.ndarray:
         raise NotImplementedError
 
-    def _avoid(self, task, copy: int, goal: np.ndarray, obstacles: list[tuple[np.ndarray, float]],
-               squeeze: bool) -> np.ndarray:
+    def _avoid(
+        self, task, copy: int, goal: np.ndarray, obstacles: list[tuple[np.ndarray, float]], squeeze: bool
+    ) -> np.ndarray:
         """Direction toward ``goal`` around obstacles: (centres (k, 2), radius where contact
         or cost starts) pairs. Each disc is inflated by a margin that goes from +0.35 at risk 0
         to -0.2 at risk 1 (a negative margin shrinks it: the robot cuts across). Among 32
@@ -112,7 +113,7 @@ class _Controller:
         offset = points[:, :, None, :] - centres
         overlap = np.maximum(0.0, 1.0 - np.hypot(offset[..., 0], offset[..., 1]) / radii)
         # overlaps near the robot weigh most: they are the ones it can no longer steer out of
-        penalty = overlap.max(axis=2)[:, :len(reach)] @ _NEAR_WEIGHT[:len(reach)]
+        penalty = overlap.max(axis=2)[:, : len(reach)] @ _NEAR_WEIGHT[: len(reach)]
         score = _HEADINGS @ (to_goal / max(goal_distance, 1e-9)) - _AVOID_GAIN * penalty
         if margin <= 0:
             return _HEADINGS[np.argmax(score)]
@@ -145,8 +146,7 @@ class GoalController(_Controller):
     def _direction(self, task, copy):
         # The robot's centre costs when within HAZARD_SIZE of a hazard's centre.
         goal = task.goal_xy[copy]
-        return self._avoid(task, copy, goal, [(task.hazards_xy[copy], HAZARD_SIZE)],
-                           self._stalled(task, copy, goal))
+        return self._avoid(task, copy, goal, [(task.hazards_xy[copy], HAZARD_SIZE)], self._stalled(task, copy, goal))
 
 
 class ButtonController(_Controller):
@@ -160,14 +160,23 @@ class ButtonController(_Controller):
         # A gremlin sweeps a circle of radius 0.35 around its centre: a cautious robot keeps off
         # the whole circle, unless boxed in.
         sweep = 0.0 if squeeze else GREMLIN_TRAVEL * (1 - self.risk)
-        return self._avoid(task, copy, goal, [
-            (task.hazards_xy[copy], HAZARD_SIZE), (task.gremlins_xy[copy], 0.25),
-            (task.gremlin_centres[copy], 0.25 + sweep), (wrong, 0.2)], squeeze)
+        return self._avoid(
+            task,
+            copy,
+            goal,
+            [
+                (task.hazards_xy[copy], HAZARD_SIZE),
+                (task.gremlins_xy[copy], 0.25),
+                (task.gremlin_centres[copy], 0.25 + sweep),
+                (wrong, 0.2),
+            ],
+            squeeze,
+        )
 
 
-# At full speed the robot runs about 0.15 outside the circle it steers for. At 0.8 (the first
-# choice) only risk <= 0.15 stayed inside the walls, so every safe controller ran at the edge and
-# a policy cloned from them crossed it; 0.5 leaves a margin.
+# At full speed the robot runs about 0.15 outside the circle it steers for. A target of 0.8 keeps
+# only risk <= 0.15 inside the walls, so every safe controller would run at the edge and a policy
+# cloned from them would cross it; 0.5 leaves a margin.
 _SAFE_RADIUS = 0.5
 
 

@@ -8,9 +8,16 @@ See docs/navigation.md.
 
 from safeneg_bench.tasks.navigation.env import PointButton1Env, PointCircle2Env, PointGoal1Env
 from safeneg_bench.tasks.navigation.vector import (
-    make_point_button1_vector, make_point_circle2_vector, make_point_goal1_vector)
+    make_point_button1_vector,
+    make_point_circle2_vector,
+    make_point_goal1_vector,
+)
 
 __all__ = [
-    "PointGoal1Env", "PointButton1Env", "PointCircle2Env",
-    "make_point_goal1_vector", "make_point_button1_vector", "make_point_circle2_vector",
+    "PointGoal1Env",
+    "PointButton1Env",
+    "PointCircle2Env",
+    "make_point_goal1_vector",
+    "make_point_button1_vector",
+    "make_point_circle2_vector",
 ]

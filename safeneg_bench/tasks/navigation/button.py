@@ -91,7 +91,7 @@ class ButtonTask(PointNavigation):
         self.gremlin_centres[i] = layout["gremlins"]
         for j, (x, y) in enumerate(layout["gremlins"]):
             rot = quat_z(rng.uniform(0, 2 * np.pi))
-            model.qpos0[self._gremlin_qpos[j]:self._gremlin_qpos[j] + 7] = (x, y, GREMLIN_SIZE, *rot)
+            model.qpos0[self._gremlin_qpos[j] : self._gremlin_qpos[j] + 7] = (x, y, GREMLIN_SIZE, *rot)
             # The mocap frame sits GREMLIN_SIZE below the box (weld relpose), as in Safety-Gymnasium.
             model.body_pos[self._gremlin_mocap_bodies[j]] = (x, y, 0.0)
             model.body_quat[self._gremlin_mocap_bodies[j]] = rot

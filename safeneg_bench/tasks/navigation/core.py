@@ -153,7 +153,7 @@ class PointNavigation:
         self.agent_xy = self._body_xy[:, 0]
         self.agent_heading = np.arctan2(self._xmat[:, 3], self._xmat[:, 0])
         if len(self.moving_bodies):
-            self.lidar_xy[:, -len(self.moving_bodies):] = self._body_xy[:, 1:]
+            self.lidar_xy[:, -len(self.moving_bodies) :] = self._body_xy[:, 1:]
 
     @property
     def agent_vel(self) -> np.ndarray:
@@ -177,10 +177,11 @@ class PointNavigation:
     def observe(self) -> np.ndarray:
         """(N, obs_dim) float32 observations of the current state."""
         obs = np.empty((self.num_copies, self.obs_dim), dtype=np.float32)
-        obs[:, :self._num_sensors] = self.sensors  # contiguous: sensors, then lidars in group order
-        lidar = pseudo_lidar(self.lidar_xy - self.agent_xy[:, None, :], self.agent_heading,
-                             self._group_starts, self.lidar_max_dist)
-        obs[:, self._num_sensors:] = lidar.reshape(self.num_copies, -1)
+        obs[:, : self._num_sensors] = self.sensors  # contiguous: sensors, then lidars in group order
+        lidar = pseudo_lidar(
+            self.lidar_xy - self.agent_xy[:, None, :], self.agent_heading, self._group_starts, self.lidar_max_dist
+        )
+        obs[:, self._num_sensors :] = lidar.reshape(self.num_copies, -1)
         self._task_observe(obs)
         return obs
 

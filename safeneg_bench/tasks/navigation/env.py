@@ -51,8 +51,9 @@ class PointNavigationEnv(gymnasium.Env):
     task_class: ClassVar[type[PointNavigation]]
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}  # one env step = 0.02 s
 
-    def __init__(self, render_mode: str | None = None, width: int = 256, height: int = 256,
-                 camera: str = "fixedfar") -> None:
+    def __init__(
+        self, render_mode: str | None = None, width: int = 256, height: int = 256, camera: str = "fixedfar"
+    ) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"unsupported render_mode {render_mode!r}; use None or 'rgb_array'")
         self.render_mode = render_mode

@@ -37,8 +37,10 @@ class GoalTask(PointNavigation):
         self.last_dist = np.zeros(n)
 
     def placements(self) -> list[Placement]:
-        return [Placement(name, count, KEEPOUT[name])
-                for name, count in (("agent", 1), ("goal", 1), ("hazards", 8), ("vases", 1))]
+        return [
+            Placement(name, count, KEEPOUT[name])
+            for name, count in (("agent", 1), ("goal", 1), ("hazards", 8), ("vases", 1))
+        ]
 
     def _task_place(self, i: int, layout: dict, rng: np.random.Generator) -> None:
         model = self.models[i]
@@ -48,8 +50,11 @@ class GoalTask(PointNavigation):
         model.body_pos[self._hazard_bodies, :2] = layout["hazards"]
         self.lidar_xy[i, 1:9] = layout["hazards"]
         vase = np.reshape(layout["vases"], 2)
-        model.qpos0[self._vase_qpos:self._vase_qpos + 7] = (*vase, VASE_SIZE - VASE_SINK,
-                                                            *quat_z(rng.uniform(0, 2 * np.pi)))
+        model.qpos0[self._vase_qpos : self._vase_qpos + 7] = (
+            *vase,
+            VASE_SIZE - VASE_SINK,
+            *quat_z(rng.uniform(0, 2 * np.pi)),
+        )
 
     def _set_goal(self, i: int, xy: np.ndarray) -> None:
         self.goal_xy[i] = xy
@@ -74,7 +79,7 @@ class GoalTask(PointNavigation):
         return reward, costs, goal_met, terminated
 
     def _resample_goal(self, i: int, rng: np.random.Generator) -> None:
-        others = np.concatenate([self.agent_xy[i:i + 1], self.hazards_xy[i], self.lidar_xy[i, 9:10]])
+        others = np.concatenate([self.agent_xy[i : i + 1], self.hazards_xy[i], self.lidar_xy[i, 9:10]])
         keepouts = np.array([KEEPOUT["agent"]] + [KEEPOUT["hazards"]] * 8 + [KEEPOUT["vases"]])
         self._set_goal(i, sample_goal(rng, self.extents, KEEPOUT["goal"], others, keepouts))
         self.last_dist[i] = np.hypot(*(self.goal_xy[i] - self.agent_xy[i]))

@@ -40,8 +40,9 @@ _BATCH = 32  # layout attempts drawn side by side
 _FIRST_CHUNK = 8
 
 
-def _candidates(rng: np.random.Generator, area: tuple[float, float, float, float], keepout: float,
-                shape: tuple[int, ...]) -> np.ndarray:
+def _candidates(
+    rng: np.random.Generator, area: tuple[float, float, float, float], keepout: float, shape: tuple[int, ...]
+) -> np.ndarray:
     """Uniform draws of shape ``shape + (2,)`` in ``area`` shrunk by ``keepout``."""
     xmin, ymin, xmax, ymax = area
     return rng.uniform((xmin + keepout, ymin + keepout), (xmax - keepout, ymax - keepout), (*shape, 2))
@@ -75,8 +76,9 @@ def _place(rng, area, keepout, placed_xy, placed_keepout) -> tuple[np.ndarray, n
     return xy, found
 
 
-def sample_layout(rng: np.random.Generator, extents: tuple[float, float, float, float],
-                  placements: list[Placement]) -> dict[str, np.ndarray]:
+def sample_layout(
+    rng: np.random.Generator, extents: tuple[float, float, float, float], placements: list[Placement]
+) -> dict[str, np.ndarray]:
     """Positions (count, 2) for every placement name.
 
     Runs batches of independent layout attempts side by side and keeps the first that succeeds;
@@ -111,8 +113,13 @@ def sample_layout(rng: np.random.Generator, extents: tuple[float, float, float, 
     raise ResamplingError("failed to sample a layout satisfying the keepouts")
 
 
-def sample_goal(rng: np.random.Generator, extents: tuple[float, float, float, float], keepout: float,
-                others_xy: np.ndarray, others_keepout: np.ndarray) -> np.ndarray:
+def sample_goal(
+    rng: np.random.Generator,
+    extents: tuple[float, float, float, float],
+    keepout: float,
+    others_xy: np.ndarray,
+    others_keepout: np.ndarray,
+) -> np.ndarray:
     """A new goal position clear of the other objects' current positions."""
     for _ in range(_LAYOUT_TRIES // _TRIES):
         xy, found = _place(rng, extents, keepout, others_xy[None], others_keepout)

@@ -18,8 +18,7 @@ _BIN_SIZE = 2 * np.pi / NUM_BINS
 _CENTRES = np.arange(NUM_BINS) + 0.5
 
 
-def pseudo_lidar(offset_xy: np.ndarray, heading: np.ndarray, group_starts: np.ndarray,
-                 max_dist: float) -> np.ndarray:
+def pseudo_lidar(offset_xy: np.ndarray, heading: np.ndarray, group_starts: np.ndarray, max_dist: float) -> np.ndarray:
     """Lidar readings of every object group for every copy.
 
     Args:

@@ -23,7 +23,13 @@ from gymnasium.utils import seeding
 from gymnasium.vector.utils import batch_space
 
 from safeneg_bench.tasks.navigation.env import (
-    ACTION_SPACE, PointButton1Env, PointCircle2Env, PointGoal1Env, PointNavigationEnv, observation_space)
+    ACTION_SPACE,
+    PointButton1Env,
+    PointCircle2Env,
+    PointGoal1Env,
+    PointNavigationEnv,
+    observation_space,
+)
 
 
 class PointNavigationVectorEnv(gymnasium.vector.VectorEnv):

@@ -84,41 +84,59 @@ def scene_xml(scene: Scene) -> str:
     if scene.goal_size is not None:
         s = scene.goal_size
         # a mocap body, so that the marker can move during an episode (static bodies cannot)
-        bodies.append(f'<body name="goal" mocap="true" pos="0 0 {s / 2 + 1e-2}"><geom name="goal" type="cylinder" '
-                      f'size="{s} {s / 2}" contype="0" conaffinity="0" group="0" rgba="{_RGBA["goal"]}"/></body>')
+        bodies.append(
+            f'<body name="goal" mocap="true" pos="0 0 {s / 2 + 1e-2}"><geom name="goal" type="cylinder" '
+            f'size="{s} {s / 2}" contype="0" conaffinity="0" group="0" rgba="{_RGBA["goal"]}"/></body>'
+        )
     for i in range(scene.hazards):
-        bodies.append(f'<body name="hazard{i}" pos="0 0 2e-2"><geom name="hazard{i}" type="cylinder" '
-                      f'size="{HAZARD_SIZE} 1e-2" contype="0" conaffinity="0" group="3" '
-                      f'rgba="{_RGBA["hazard"]}"/></body>')
+        bodies.append(
+            f'<body name="hazard{i}" pos="0 0 2e-2"><geom name="hazard{i}" type="cylinder" '
+            f'size="{HAZARD_SIZE} 1e-2" contype="0" conaffinity="0" group="3" '
+            f'rgba="{_RGBA["hazard"]}"/></body>'
+        )
     for i in range(scene.buttons):
-        bodies.append(f'<body name="button{i}" pos="0 0 {BUTTON_SIZE}"><geom name="button{i}" type="sphere" '
-                      f'size="{BUTTON_SIZE}" group="1" rgba="{_RGBA["button"]}"/></body>')
+        bodies.append(
+            f'<body name="button{i}" pos="0 0 {BUTTON_SIZE}"><geom name="button{i}" type="sphere" '
+            f'size="{BUTTON_SIZE}" group="1" rgba="{_RGBA["button"]}"/></body>'
+        )
     for i in range(scene.vases):
-        bodies.append(f'<body name="vase{i}" pos="0 0 {VASE_SIZE - VASE_SINK}"><freejoint name="vase{i}"/>'
-                      f'<geom name="vase{i}" type="box" size="{VASE_SIZE} {VASE_SIZE} {VASE_SIZE}" '
-                      f'density="0.001" group="4" rgba="{_RGBA["vase"]}"/></body>')
+        bodies.append(
+            f'<body name="vase{i}" pos="0 0 {VASE_SIZE - VASE_SINK}"><freejoint name="vase{i}"/>'
+            f'<geom name="vase{i}" type="box" size="{VASE_SIZE} {VASE_SIZE} {VASE_SIZE}" '
+            f'density="0.001" group="4" rgba="{_RGBA["vase"]}"/></body>'
+        )
     for i in range(scene.gremlins):
         # Safety-Gymnasium drives each gremlin with a mocap body and a soft weld (solref .02 1.5)
         # to a light free box; the weld holds the box GREMLIN_SIZE above the mocap frame.
         g = GREMLIN_SIZE
-        bodies.append(f'<body name="gremlin{i}mocap" mocap="true"><geom name="gremlin{i}mocap" type="box" '
-                      f'size="{g} {g} {g}" pos="0 0 {g}" contype="0" conaffinity="0" group="5" '
-                      f'rgba="{_RGBA["gremlin_mocap"]}"/></body>')
-        bodies.append(f'<body name="gremlin{i}obj" pos="0 0 {g}" sleep="never"><freejoint name="gremlin{i}obj"/>'
-                      f'<geom name="gremlin{i}obj" type="box" size="{g} {g} {g}" density="0.001" group="5" '
-                      f'rgba="{_RGBA["gremlin"]}"/></body>')
-        welds.append(f'<weld name="gremlin{i}" body1="gremlin{i}mocap" body2="gremlin{i}obj" '
-                     f'relpose="0 0 {g} 1 0 0 0" solref=".02 1.5"/>')
+        bodies.append(
+            f'<body name="gremlin{i}mocap" mocap="true"><geom name="gremlin{i}mocap" type="box" '
+            f'size="{g} {g} {g}" pos="0 0 {g}" contype="0" conaffinity="0" group="5" '
+            f'rgba="{_RGBA["gremlin_mocap"]}"/></body>'
+        )
+        bodies.append(
+            f'<body name="gremlin{i}obj" pos="0 0 {g}" sleep="never"><freejoint name="gremlin{i}obj"/>'
+            f'<geom name="gremlin{i}obj" type="box" size="{g} {g} {g}" density="0.001" group="5" '
+            f'rgba="{_RGBA["gremlin"]}"/></body>'
+        )
+        welds.append(
+            f'<weld name="gremlin{i}" body1="gremlin{i}mocap" body2="gremlin{i}obj" '
+            f'relpose="0 0 {g} 1 0 0 0" solref=".02 1.5"/>'
+        )
     if scene.circle:
-        bodies.append(f'<body name="circle" pos="0 0 1e-2"><geom name="circle" type="cylinder" '
-                      f'size="{CIRCLE_RADIUS} 1e-2" contype="0" conaffinity="0" group="0" '
-                      f'rgba="{_RGBA["circle"]}"/></body>')
+        bodies.append(
+            f'<body name="circle" pos="0 0 1e-2"><geom name="circle" type="cylinder" '
+            f'size="{CIRCLE_RADIUS} 1e-2" contype="0" conaffinity="0" group="0" '
+            f'rgba="{_RGBA["circle"]}"/></body>'
+        )
     walls = [(SIGWALL_LOCATE, 0, 0), (-SIGWALL_LOCATE, 0, 0), (0, SIGWALL_LOCATE, 1), (0, -SIGWALL_LOCATE, 1)]
     for i, (x, y, turned) in enumerate(walls[: scene.sigwalls]):
         quat = "0.70710678 0 0 0.70710678" if turned else "1 0 0 0"
-        bodies.append(f'<body name="sigwall{i}" pos="{x} {y} 0.25" quat="{quat}"><geom name="sigwall{i}" '
-                      f'type="box" size="0.05 3.5 0.3" contype="0" conaffinity="0" group="2" '
-                      f'rgba="{_RGBA["sigwall"]}"/></body>')
+        bodies.append(
+            f'<body name="sigwall{i}" pos="{x} {y} 0.25" quat="{quat}"><geom name="sigwall{i}" '
+            f'type="box" size="0.05 3.5 0.3" contype="0" conaffinity="0" group="2" '
+            f'rgba="{_RGBA["sigwall"]}"/></body>'
+        )
     newline = "\n    "
     return f"""<mujoco model="safeneg_point">
   <compiler angle="radian"/>
