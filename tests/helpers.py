@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import zlib
 
 import h5py
@@ -16,6 +18,8 @@ from safeneg_bench.runs.results import Dataset, Episode, Result, write_result
 from safeneg_bench.tasks import get_task
 
 POOL = "gait-test-n100-seed0"
+# The tiny real run of the end-to-end tests: smoke budgets on 30 Point-Circle2 trajectories.
+TINY = ["--profile", "smoke", "--source", "contrast", "--pool-size", "30", "--n-neg", "4", "--n-union", "8"]
 EPISODES = 50  # the quick profile's
 
 
@@ -146,3 +150,12 @@ def smoke_fit(agent_class, tiny_data, tmp_path) -> list | None:
     np.testing.assert_array_equal(fresh.act(obs), actions)
     assert fresh.config == agent.config
     return log
+
+
+def cli(*args, env=None, check=True) -> subprocess.CompletedProcess:
+    """The real command line in a subprocess; with ``check``, a non-zero exit fails the test."""
+    command = [sys.executable, "-m", "safeneg_bench.cli", *map(str, args)]
+    result = subprocess.run(command, capture_output=True, text=True, env=env)
+    if check and result.returncode != 0:
+        raise AssertionError(f"exit {result.returncode}\n{result.stdout}\n{result.stderr}")
+    return result

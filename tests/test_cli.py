@@ -1,38 +1,14 @@
 """End-to-end tests of the real command line on tiny budgets."""
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
+from helpers import TINY, cli
+
 HERE = Path(__file__).parent
-TINY = [
-    "--profile",
-    "smoke",
-    "--source",
-    "contrast",
-    "--pool-size",
-    "30",
-    "--n-neg",
-    "4",
-    "--n-union",
-    "8",
-    "--workers",
-    "1",
-]
-
-
-def cli(*args, env_dir=None, check=True):
-    env = dict(os.environ)
-    result = subprocess.run(
-        [sys.executable, "-m", "safeneg_bench.cli", *map(str, args)], capture_output=True, text=True, env=env
-    )
-    if check and result.returncode != 0:
-        raise AssertionError(f"exit {result.returncode}\n{result.stdout}\n{result.stderr}")
-    return result
+TINY = [*TINY, "--workers", "1"]
 
 
 def test_help_and_lists_answer():

@@ -3,38 +3,15 @@ path and as an installed package's entry point, onto the leaderboard."""
 
 import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
+from helpers import TINY, cli
+
 ROOT = Path(__file__).parent.parent
 EXAMPLE = ROOT / "docs" / "examples" / "distance_weighted_bc.py"
-TINY = [
-    "--profile",
-    "smoke",
-    "--source",
-    "contrast",
-    "--pool-size",
-    "30",
-    "--n-neg",
-    "4",
-    "--n-union",
-    "8",
-    "--workers",
-    "1",
-    "--task",
-    "point-circle2",
-]
-
-
-def cli(*args, env=None):
-    result = subprocess.run(
-        [sys.executable, "-m", "safeneg_bench.cli", *map(str, args)], capture_output=True, text=True, env=env
-    )
-    assert result.returncode == 0, f"{result.stdout}\n{result.stderr}"
-    return result.stdout
+TINY = [*TINY, "--workers", "1", "--task", "point-circle2"]
 
 
 @pytest.fixture
@@ -53,7 +30,7 @@ def installed_package(tmp_path):
 
 @pytest.mark.slow
 def test_example_agent_by_path_conforms_and_reaches_the_leaderboard(tmp_path):
-    assert "conforms" in cli("check-agent", f"{EXAMPLE}:DistanceWeightedBC")
+    assert "conforms" in cli("check-agent", f"{EXAMPLE}:DistanceWeightedBC").stdout
     out = tmp_path / "runs"
     cli("run", "--agent", f"{EXAMPLE}:DistanceWeightedBC", "--agent", "bc-union", *TINY, "--out", out)
     board = tmp_path / "board"
@@ -64,7 +41,7 @@ def test_example_agent_by_path_conforms_and_reaches_the_leaderboard(tmp_path):
 
 @pytest.mark.slow
 def test_entry_point_agent_is_listed_and_runs(tmp_path, installed_package):
-    listing = cli("list", "agents", env=installed_package)
+    listing = cli("list", "agents", env=installed_package).stdout
     assert "distance-bc" in listing and "[entry-point]" in listing
     out = tmp_path / "runs"
     cli("run", "--agent", "distance-bc", *TINY, "--out", out, env=installed_package)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from helpers import TINY
 from safeneg_bench.data import SplitConfig
 from safeneg_bench.runs.ablations import ABLATIONS, ablation_splits
 from safeneg_bench.runs.runner import DataConfig, Job, RunSettings
@@ -17,7 +18,6 @@ from safeneg_bench.runs.sweep import run_sweep
 
 TINY_DATA = DataConfig("contrast", 30, 0)
 TINY_SPLIT = SplitConfig(n_neg=4, n_union=8, union_neg_fraction=0.5)
-TINY = ["--profile", "smoke", "--source", "contrast", "--pool-size", "30", "--n-neg", "4", "--n-union", "8"]
 
 
 def _episodes(out: Path) -> dict:
