@@ -15,13 +15,14 @@ from pathlib import Path
 
 import numpy as np
 
+from safeneg_bench.agents.registry import REFERENCE_AGENT
 from safeneg_bench.data.splits import SplitConfig
 from safeneg_bench.evaluation.metrics import bootstrap_ci
 from safeneg_bench.evaluation.rollout import evaluate
 from safeneg_bench.leaderboard.tables import BOOTSTRAP_SEED, Interval, Run, load_runs, ranked_runs
 from safeneg_bench.tasks import get_task
 
-PREFERRED_AGENT, UNION_AGENT = "bc-pref", "bc-union"
+PREFERRED_AGENT, UNION_AGENT = REFERENCE_AGENT, "bc-union"
 
 
 @dataclass(frozen=True)

@@ -28,13 +28,13 @@ from dataclasses import MISSING, asdict, dataclass, field, fields
 from importlib import metadata
 from pathlib import Path
 
+from safeneg_bench.agents.registry import REFERENCE_AGENT
 from safeneg_bench.data.splits import SplitConfig
 from safeneg_bench.errors import BenchError
 from safeneg_bench.evaluation.rollout import Episode
 from safeneg_bench.profiles import PROFILES
 
 SCHEMA_VERSION = 2
-REFERENCE_AGENT = "bc-pref"
 PACKAGES = ("safeneg-bench", "numpy", "torch", "gymnasium", "mujoco", "scipy", "pandas", "rliable", "h5py")
 _SAFE = re.compile(r"[^A-Za-z0-9_.=,@+-]+")
 
