@@ -63,7 +63,9 @@ def run_local(jobs: list[Job], settings: RunSettings, workers: int, job_timeout:
                     del running[sentinel]
                     yield job, _ended(job, settings, f"timed out after {job_timeout:g} s (--job-timeout)")
     finally:
-        for process, _, _ in running.values():  # Ctrl-C or an error: stop what still runs
+        # Ctrl-C or an error: stop what still runs, a process that Ctrl-C caught in the middle of
+        # its start included (it is not in ``running`` yet, and exiting would wait for it).
+        for process in {*(p for p, _, _ in running.values()), *multiprocessing.active_children()}:
             process.kill()
             process.join()
 
