@@ -14,7 +14,7 @@ from safeneg_bench.errors import BenchError
 
 
 class ConfigError(BenchError, ValueError):
-    pass
+    """A ``--set`` key the config does not have, or a value its field's type cannot take."""
 
 
 def _parse(text: str, kind, key: str):

@@ -14,6 +14,7 @@ user can, the default pool cache included. Untrusted code needs an operating-sys
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import inspect
@@ -195,10 +196,8 @@ class AgentProcess:
 
     def close(self) -> None:
         if self._process.is_alive():
-            try:
+            with contextlib.suppress(AgentError):  # it died on its own: nothing left to stop
                 self._call("stop")
-            except AgentError:
-                pass
             self._process.join(timeout=5)
             if self._process.is_alive():
                 self._process.kill()

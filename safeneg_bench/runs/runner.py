@@ -153,7 +153,10 @@ def _train_and_evaluate(job: Job, result: Result, settings: RunSettings) -> Resu
         )
         curve, base_seed = [], 10_000 * (job.seed + 1)  # the same evaluation seeds for every agent: paired
         n = get_profile(settings.profile).curve_episodes
-        checkpoint_point = lambda u: curve.append(curve_point(u, evaluate(agent.act, task, n, base_seed=base_seed)))  # noqa: E731
+
+        def checkpoint_point(update: int) -> None:  # the learning curve's intermediate points
+            curve.append(curve_point(update, evaluate(agent.act, task, n, base_seed=base_seed)))
+
         started = time.perf_counter()
         train_log = agent.fit(data, budget, job.seed, device=settings.device, progress=settings.progress,
                               on_checkpoint=checkpoint_point)  # fmt: skip
