@@ -131,25 +131,19 @@ def test_an_agent_that_exits_dies_or_hangs_fails_its_job_alone(tmp_path):
     ]
     jobs.append(Job("bc-union", "point-circle2", 0, TINY_SPLIT))
     outcome = run_sweep(
-        jobs, RunSettings(tmp_path, "smoke", data=TINY_DATA), workers=2, job_timeout=30, log=lambda line: None
+        jobs, RunSettings(tmp_path, "smoke", data=TINY_DATA), workers=2, job_timeout=60, log=lambda line: None
     )
     reasons = dict((job.agent.rpartition(":")[2], reason) for job, reason in outcome.failed)
     assert reasons == {
         "ExitsInFit": "SystemExit: 0",
         "DiesInFit": "the agent's process exited with code 3 during fit",
-        "HangsInFit": "timed out after 30 s (--job-timeout)",
+        "HangsInFit": "timed out after 60 s (--job-timeout)",
         "BadTrainLog": reasons["BadTrainLog"],
     }
     assert "integer 'update'" in reasons["BadTrainLog"]
     assert [job.agent for job in outcome.ok] == ["bc-union"]
 
 
-@pytest.mark.xfail(
-    reason="intermittent: in a full-suite run the sweep sometimes does not exit within 30 s of Ctrl-C (seen"
-    " twice from a fresh clone, never when this test runs alone); not yet understood",
-    strict=False,
-)
-@pytest.mark.slow
 def test_ctrl_c_keeps_finished_jobs_and_exits_at_once(tmp_path):
     out = tmp_path / "runs"
     command = [

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
 import time
 from multiprocessing.connection import wait
 
@@ -20,11 +21,25 @@ from safeneg_bench.runs.runner import Job, RunSettings, blank_result, job_path, 
 
 
 def _job_process(job: Job, settings: RunSettings) -> None:
+    # A process group of its own (with its agent's process): the sweep stops a job by killing
+    # its group, so nothing of it outlives the sweep whatever moment a Ctrl-C caught it in.
+    os.setpgrp()
     # One thread for whatever computes here; the job process itself never imports torch (its
     # agent runs in a process of its own), which saves its start-up.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     watch_parent()
     run_job(job, settings)
+
+
+def _stop(process) -> None:
+    """Kill a job process and everything it started (its group; before the job made its group,
+    just the process)."""
+    try:
+        os.killpg(process.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
+    process.kill()
+    process.join()
 
 
 def _ended(job: Job, settings: RunSettings, why: str | None) -> Result:
@@ -58,16 +73,14 @@ def run_local(jobs: list[Job], settings: RunSettings, workers: int, job_timeout:
                 yield job, _ended(job, settings, None if code == 0 else f"its process exited with code {code}")
             for sentinel, (process, job, started) in list(running.items()):
                 if job_timeout and time.monotonic() - started > job_timeout:
-                    process.kill()
-                    process.join()
+                    _stop(process)
                     del running[sentinel]
                     yield job, _ended(job, settings, f"timed out after {job_timeout:g} s (--job-timeout)")
     finally:
         # Ctrl-C or an error: stop what still runs, a process that Ctrl-C caught in the middle of
         # its start included (it is not in ``running`` yet, and exiting would wait for it).
         for process in {*(p for p, _, _ in running.values()), *multiprocessing.active_children()}:
-            process.kill()
-            process.join()
+            _stop(process)
 
 
 def run_ray(jobs: list[Job], settings: RunSettings, address: str | None):

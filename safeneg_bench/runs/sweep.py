@@ -13,6 +13,7 @@ never run it twice; a claim whose sweep has died is taken over.
 from __future__ import annotations
 
 import os
+from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -88,14 +89,15 @@ def run_sweep(
         claims.append(claim)
     try:
         run = run_ray(todo, settings, address) if backend == "ray" else run_local(todo, settings, workers, job_timeout)
-        for job, result in run:
-            log(describe(job, result, settings))
-            if job not in requested:
-                outcome.references.append(job)
-            if result.status != "ok":
-                outcome.failed.append((job, result.reason))
-            elif job in requested:
-                outcome.ok.append(job)
+        with closing(run):  # a Ctrl-C here stops the running jobs now, not when the generator is collected
+            for job, result in run:
+                log(describe(job, result, settings))
+                if job not in requested:
+                    outcome.references.append(job)
+                if result.status != "ok":
+                    outcome.failed.append((job, result.reason))
+                elif job in requested:
+                    outcome.ok.append(job)
     finally:
         for claim in claims:
             claim.unlink(missing_ok=True)
