@@ -238,7 +238,13 @@ def cmd_leaderboard(args) -> int:
 
         torch.set_num_threads(1)  # as in a job process: replays are exact
     path = write_leaderboard(
-        args.runs, args.out, reps=args.bootstrap_resamples, profile=args.profile, verified=args.verified
+        args.runs,
+        args.out,
+        reps=args.bootstrap_resamples,
+        profile=args.profile,
+        verified=args.verified,
+        agents=args.agents,
+        complete_only=args.complete_only,
     )
     print(f"leaderboard written to {path}")
     return 0
@@ -460,6 +466,17 @@ def build_parser() -> argparse.ArgumentParser:
         "--verified",
         action="store_true",
         help="replay every result from its checkpoint first; refuse the board if one does not replay",
+    )
+    board.add_argument(
+        "--agents",
+        type=lambda text: [a for a in text.split(",") if a],
+        default=None,
+        help="comma-separated agents to rank (default: every agent with results)",
+    )
+    board.add_argument(
+        "--complete-only",
+        action="store_true",
+        help="leave agents without the (task, seed) results most agents have out of the aggregates",
     )
     board.add_argument(
         "--bootstrap-resamples",

@@ -157,6 +157,31 @@ def test_one_profile_per_board(runs_dir, tmp_path):
     assert "Profile: `smoke`" in smoke and "## ant-velocity" in smoke and "## point-goal1" not in smoke
 
 
+def _aggregate_rows(text):
+    section = text.split("## Aggregate over tasks")[1].split("##")[0]
+    return {
+        line.split("|")[1].strip(): line
+        for line in section.splitlines()
+        if line.startswith("| ") and "agent" not in line
+    }
+
+
+def test_an_incomplete_newcomer_shrinks_the_aggregates_unless_left_out(runs_dir, tmp_path):
+    before = write_leaderboard(runs_dir, tmp_path / "before", reps=50).read_text()
+    write_result_file(runs_dir, "newcomer", "ant-velocity", 0, cost=30.0)  # one task, one seed
+    shrunk = write_leaderboard(runs_dir, tmp_path / "shrunk", reps=50).read_text()
+    assert "over 1 task(s) (ant-velocity)" in shrunk and "newcomer" in _aggregate_rows(shrunk)
+    kept = write_leaderboard(runs_dir, tmp_path / "kept", reps=50, complete_only=True).read_text()
+    assert "newcomer left out of the cross-task comparisons (--complete-only): it has 1 of the 6" in kept
+    assert "over 2 task(s) (ant-velocity, point-goal1)" in kept and "newcomer" not in _aggregate_rows(kept)
+    assert _aggregate_rows(kept) == _aggregate_rows(before)
+    assert "| newcomer " in kept.split("## ant-velocity")[1].split("##")[0]  # still in its task's table
+    chosen = write_leaderboard(runs_dir, tmp_path / "chosen", reps=50, agents=["bc-pref", "nope"]).read_text()
+    assert set(_aggregate_rows(chosen)) == {"bc-pref", "nope"}
+    with pytest.raises(ResultError, match="--agents: no ranked results of ipl"):
+        write_leaderboard(runs_dir, tmp_path / "unknown", reps=50, agents=["ipl"])
+
+
 def test_a_result_whose_cached_pool_has_another_hash_is_refused(runs_dir, monkeypatch, tmp_path):
     import h5py
 

@@ -15,8 +15,10 @@ from safeneg_bench.leaderboard.tables import (
     REFERENCE_AGENT,
     ablation_curves,
     aggregate,
+    complete_agents,
     compute_table,
     headline,
+    keep_agents,
     load_runs,
     probability_of_improvement,
     ranked_runs,
@@ -59,13 +61,17 @@ def write_leaderboard(
     reps: int = 1000,
     profile: str | None = None,
     verified: bool = False,
+    agents: list[str] | None = None,
+    complete_only: bool = False,
 ) -> Path:
     """Write the leaderboard (out: a folder, which gets README.md, or a .md file) with its PNG
     figures beside it; return the markdown's path. Nothing is written if any result is refused.
     ``reps``: bootstrap resamples of the cross-task (rliable) intervals; per-task intervals always
     use 1000. ``profile``: the one profile ranked (default: the most common). ``verified``: replay
     every finished result from its checkpoint first (:mod:`safeneg_bench.runs.verify`) and refuse
-    the board if one does not replay."""
+    the board if one does not replay. ``agents``: rank only these. ``complete_only``: leave agents
+    that lack results most agents have out of the cross-task comparisons (aggregates,
+    probabilities of improvement, headline, performance profiles)."""
     profile, runs, left_out = select_profile(load_runs(runs_dir), profile)
     if verified:
         _verify_all(runs_dir)
@@ -73,7 +79,9 @@ def write_leaderboard(
     path = out if out.suffix == ".md" else out / "README.md"
     folder = path.parent
     folder.mkdir(parents=True, exist_ok=True)
+    runs = keep_agents(runs, agents)
     split, ranked = ranked_runs(runs)
+    compared, incomplete = complete_agents(ranked) if complete_only else (ranked, [])
     agents = _agent_order({r.agent for r in runs})
     table = {(task, agent): cell for (task, _, agent), cell in task_table(ranked).items()}
     pools = ", ".join(f"{task}: `{pool}`" for task, pool in sorted({(r.task, r.split.split("/")[0]) for r in ranked}))
@@ -87,7 +95,7 @@ def write_leaderboard(
         + (" Every result was verified by replay from its checkpoint." if verified else ""),
         "",
     ]
-    lines += [f"- {line}" for line in left_out] + ([""] if left_out else [])
+    lines += [f"- {line}" for line in left_out + incomplete] + ([""] if left_out + incomplete else [])
 
     headers = ["agent", "seeds", "norm. return", "norm. cost", "norm. CVaR20 cost", "return", "cost", "cost/kappa"]
     for task in sorted({t for (t, _) in table}):
@@ -108,9 +116,9 @@ def write_leaderboard(
         lines += [f"## {task}", "", tabulate(rows, headers, tablefmt="github"), ""]
 
     aggregates = {
-        m: aggregate(ranked, m, reps) for m in ("normalized_return", "normalized_cost", "normalized_cvar20_cost")
+        m: aggregate(compared, m, reps) for m in ("normalized_return", "normalized_cost", "normalized_cvar20_cost")
     }
-    tasks, return_scores = score_matrices(ranked, "normalized_return")
+    tasks, return_scores = score_matrices(compared, "normalized_return")
     if aggregates["normalized_return"]:
         rows = [
             [
@@ -148,7 +156,7 @@ def write_leaderboard(
         lines += [f"![aggregate]({figure.name})", ""]
 
     improvement = {
-        label: probability_of_improvement(ranked, score, lower, reps)
+        label: probability_of_improvement(compared, score, lower, reps)
         for label, score, lower in (
             ("lower normalized cost", "normalized_cost", True),
             ("higher normalized return", "normalized_return", False),
@@ -170,7 +178,7 @@ def write_leaderboard(
             "",
         ]
 
-    top = headline(ranked, reps)
+    top = headline(compared, reps)
     if top is not None:
         ratio, best = top
         lines += [
@@ -182,7 +190,7 @@ def write_leaderboard(
             + ".",
             "",
         ]
-        matched = headline(ranked, reps, at_nope_return=True)
+        matched = headline(compared, reps, at_nope_return=True)
         tasks = sorted(best)
         if matched is None:
             lines += ["At comparable returns: no baseline reaches NOPE's normalized return on any task.", ""]

@@ -231,6 +231,35 @@ def ranked_runs(runs: list[Run]) -> tuple[str, list[Run]]:
     return key, [run for run in on_key if run.split == chosen[run.task]]
 
 
+def keep_agents(runs: list[Run], agents: list[str] | None) -> list[Run]:
+    """The runs of the named agents only (None: every agent)."""
+    if not agents:
+        return runs
+    known = {run.agent for run in runs}
+    unknown = [a for a in agents if a not in known]
+    if unknown:
+        raise ResultError(f"--agents: no ranked results of {', '.join(unknown)} (found: {', '.join(sorted(known))})")
+    return [run for run in runs if run.agent in agents]
+
+
+def complete_agents(runs: list[Run]) -> tuple[list[Run], list[str]]:
+    """The runs of the agents that have every (task, seed) cell at least half of the agents
+    have, and a line for each agent left out: an incomplete newcomer then leaves the cross-task
+    aggregates of the others on their full grid instead of shrinking them to its few cells."""
+    cells: dict[str, set] = defaultdict(set)
+    for run in runs:
+        cells[run.agent].add((run.task, run.seed))
+    counts = Counter(cell for held in cells.values() for cell in held)
+    grid = {cell for cell, n in counts.items() if 2 * n >= len(cells)}
+    incomplete = {agent: len(held & grid) for agent, held in cells.items() if not grid <= held}
+    notes = [
+        f"{agent} left out of the cross-task comparisons (--complete-only): it has {n} of the {len(grid)}"
+        " (task, seed) results most agents have"
+        for agent, n in sorted(incomplete.items())
+    ]
+    return [run for run in runs if run.agent not in incomplete], notes
+
+
 def task_table(runs: list[Run]) -> dict[tuple[str, str, str], dict]:
     """(task, split, agent) -> score -> (point, low, high), plus "seeds"."""
     groups: dict[tuple[str, str, str], list[Run]] = defaultdict(list)
