@@ -21,14 +21,18 @@ from safeneg_bench.runs.runner import Job, RunSettings, blank_result, job_path, 
 
 
 def _job_process(job: Job, settings: RunSettings) -> None:
-    # A process group of its own (with its agent's process): the sweep stops a job by killing
-    # its group, so nothing of it outlives the sweep whatever moment a Ctrl-C caught it in.
-    os.setpgrp()
     # One thread for whatever computes here; the job process itself never imports torch (its
     # agent runs in a process of its own), which saves its start-up.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     watch_parent()
     run_job(job, settings)
+
+
+def _local_job_process(job: Job, settings: RunSettings) -> None:
+    # A process group of its own (with its agent's process): the sweep stops a job by killing
+    # its group, so nothing of it outlives the sweep whatever moment a Ctrl-C caught it in.
+    os.setpgrp()
+    _job_process(job, settings)
 
 
 def _stop(process) -> None:
@@ -63,7 +67,7 @@ def run_local(jobs: list[Job], settings: RunSettings, workers: int, job_timeout:
             while queue and len(running) < workers:
                 job = queue.pop(0)
                 job_path(job, settings).unlink(missing_ok=True)  # a failed result being retried
-                process = context.Process(target=_job_process, args=(job, settings))
+                process = context.Process(target=_local_job_process, args=(job, settings))
                 process.start()
                 running[process.sentinel] = (process, job, time.monotonic())
             for sentinel in wait(list(running), timeout=1.0):
