@@ -271,14 +271,21 @@ class ScriptedNavigationSource:
     episodes from unlucky ones, and BC-Pref cost 83 against BC-Union's 52 (the quality gate
     failed, inverted). Measured on a 900-episode pool with the bands: BC on its 184 preferred
     episodes cost 48, on 500 random episodes 105. The cautious band keeps about 40% of its
-    episodes preferred, hence the larger pool."""
+    episodes preferred, hence the larger pool.
+
+    Point-Circle2 draws its risk from a cautious band U(0, 0.2) (target radius 0.5-0.7; 62 of 64
+    episodes cost <= 10) or a reckless one U(0.6, 1) (across the walls: none of 64 episodes cost
+    <= 10), not from one U(0, 0.8): with one range the preferred episodes reached risk ~0.45,
+    running along the walls' edge, and BC-Pref crossed it (cost 18.5 [8.6, 30.5] at the quick
+    budget; with the bands 2.7 [1.2, 4.5]). Speeds from 0.1: slow reckless robots are the
+    poor-and-unsafe quadrant."""
 
     name = "scripted"
     # per task: (risk, speed, noise) uniform ranges; a risk of several ranges is a set of bands
     RANGES = {
         "point-goal1": ((0.0, 1.0), (0.2, 1.0), (0.0, 0.5)),
         "point-button1": (((0.0, 0.15), (0.7, 1.0)), (0.2, 1.0), (0.0, 0.3)),
-        "point-circle2": ((0.0, 0.8), (0.2, 1.0), (0.0, 0.5)),
+        "point-circle2": (((0.0, 0.2), (0.6, 1.0)), (0.1, 1.0), (0.0, 0.5)),
     }
 
     def fingerprint(self, task: str) -> str:
@@ -348,7 +355,7 @@ _LAZY_SOURCES: dict[str, Callable[[], PoolSource]] = {"zoo": _zoo_source, "lidar
 DEFAULT_POOLS: dict[str, tuple[str, int]] = {
     "point-goal1": ("lidar", 1000),
     "point-button1": ("scripted", 1300),
-    "point-circle2": ("scripted", 800),
+    "point-circle2": ("scripted", 1200),  # ~40% preferred: D_U fraction 0.2 needs 400
     "ant-velocity": ("zoo", 1500),
     "swimmer-velocity": ("zoo", 1000),
     "walker2d-velocity": ("zoo", 1400),  # about 22% preferred on the v4 task: 250 for the default D_U need 1,150
