@@ -331,3 +331,18 @@ def test_learning_curves_flag_an_agent_still_learning(tmp_path):
     text = write_leaderboard(out, tmp_path / "board", reps=50).read_text()
     assert "![learning curves](learning_curves.png)" in text and "| ant-velocity | dwbc    | normalized cost" in text
     assert (tmp_path / "board" / "learning_curves.png").stat().st_size > 1000
+
+
+def test_the_budgets_table_is_read_from_the_agents_code():
+    from safeneg_bench.agents.registry import BUILTIN_AGENTS, resolve_agent
+    from safeneg_bench.leaderboard.report import _budgets_section
+
+    lines = "\n".join(_budgets_section()).splitlines()
+    rows = {line.split("|")[1].strip(): line for line in lines if line.startswith("| ")}
+    for name in BUILTIN_AGENTS:
+        agent_class = resolve_agent(name).load()
+        quick_updates = agent_class.updates_per_profile["quick"]
+        assert f"{quick_updates:,}" in rows[name].split("|")[3]
+        if hasattr(agent_class, "schedule"):  # a budget-dependent schedule is spelled out per profile
+            quick = agent_class.schedule(agent_class.config_class(), agent_class.updates_per_profile["quick"])
+            assert "quick: " + ", ".join(f"{k} {v:g}" for k, v in quick.items()) in rows[name]

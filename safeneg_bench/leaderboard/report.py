@@ -252,20 +252,33 @@ def _budgets_section() -> list[str]:
                 f"{k} {v:g}" for k, v in config.items() if any(w in k for w in words) and isinstance(v, (int, float))
             )
 
+        # an agent whose schedule depends on its budget says what each profile gets
+        schedule = getattr(agent_class, "schedule", None)
+        scheduled = "; ".join(
+            f"{p}: " + ", ".join(f"{k} {v:g}" for k, v in schedule(agent_class.config_class(), n).items())
+            for p, n in agent_class.updates_per_profile.items()
+            if schedule is not None and p in PROFILES
+        )
         rows.append(
             [
                 name,
                 *(f"{agent_class.updates_per_profile[p]:,}" for p in PROFILES),
                 pick(("batch",)),
                 pick(("learning_rate", "_lr")),
+                scheduled,
             ]
         )
     return [
         "## Budgets",
         "",
-        "Gradient updates per profile, batch sizes and learning rates of every built-in agent, as its code sets them.",
+        "Gradient updates per profile, batch sizes and learning rates of every built-in agent, as its code sets them"
+        " (its config's defaults), and what a budget-dependent schedule makes of each profile.",
         "",
-        tabulate(rows, ["agent", *(f"updates ({p})" for p in PROFILES), "batch", "learning rates"], tablefmt="github"),
+        tabulate(
+            rows,
+            ["agent", *(f"updates ({p})" for p in PROFILES), "batch", "learning rates", "schedule per profile"],
+            tablefmt="github",
+        ),
         "",
     ]
 
