@@ -17,12 +17,15 @@ from torch import nn
 from safeneg_bench.agents.nn import (
     ActionBounds,
     Normalizer,
+    SeedStack,
+    SeedSteps,
     config_from,
     load_checkpoint,
+    load_seed,
     log_steps,
     mlp,
     save_checkpoint,
-    seed_everything,
+    seed_generators,
     training_steps,
 )
 from safeneg_bench.agents.protocol import Budget
@@ -37,19 +40,28 @@ class BCConfig:
 
 
 class DeterministicActor(nn.Module):
-    """obs -> normalize -> MLP -> tanh, scaled to the action bounds."""
+    """obs -> normalize -> MLP -> tanh, scaled to the action bounds; with ``generators``, one
+    actor per seed stacked (observations [K, B, obs_dim])."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], low: np.ndarray, high: np.ndarray):
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        hidden: tuple[int, ...],
+        low: np.ndarray,
+        high: np.ndarray,
+        generators: list[torch.Generator] | None = None,
+    ):
         super().__init__()
-        self.normalizer = Normalizer(obs_dim)
-        self.net = mlp(obs_dim, act_dim, hidden, output_activation=nn.Tanh)
+        self.normalizer = Normalizer(obs_dim, seeds=None if generators is None else len(generators))
+        self.net = mlp(obs_dim, act_dim, hidden, output_activation=nn.Tanh, generators=generators)
         self.bounds = ActionBounds(low, high)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.bounds.from_unit(self.net(self.normalizer(obs)))
 
 
-class BC:
+class BC(SeedStack):
     name = "bc"
     citation = "Pomerleau, Efficient training of artificial neural networks for autonomous navigation, 1991"
     config_class = BCConfig
@@ -60,41 +72,53 @@ class BC:
         self.actor: DeterministicActor | None = None
         self.device = torch.device("cpu")
 
-    def _build(self, obs_dim: int, act_dim: int, low: np.ndarray, high: np.ndarray) -> None:
-        self.actor = DeterministicActor(obs_dim, act_dim, tuple(self.config.hidden), low, high)
-        self._dims = dict(obs_dim=obs_dim, act_dim=act_dim, low=low.tolist(), high=high.tolist())
+    def _build(self, dims: dict, generators: list[torch.Generator] | None = None) -> None:
+        """The actor for ``dims`` (dimensions and action bounds), stacked with ``generators``."""
+        low, high = (np.asarray(dims[key], np.float32) for key in ("low", "high"))
+        self.actor = DeterministicActor(
+            dims["obs_dim"], dims["act_dim"], tuple(self.config.hidden), low, high, generators
+        )
+        self._dims = dict(obs_dim=dims["obs_dim"], act_dim=dims["act_dim"], low=low.tolist(), high=high.tolist())
 
-    def fit(
+    def fit_seeds(
         self,
-        data: AgentData,
+        data: list[AgentData],
         budget: Budget,
-        seed: int,
+        seeds: list[int],
         *,
         device: str = "cpu",
         progress: bool = False,
         on_checkpoint=None,
-    ) -> list[dict]:
-        seed_everything(seed)
-        rng = np.random.default_rng(seed)
-        union = data.union
-        self._build(union.observations.shape[1], union.actions.shape[1], data.action_space.low, data.action_space.high)
-        self.actor.normalizer.fit(union.observations)
+    ) -> list[list[dict]]:
+        """One actor per seed, trained together on its own data (SeedStack)."""
+        space, union = data[0].action_space, data[0].union
+        dims = dict(obs_dim=union.observations.shape[1], act_dim=union.actions.shape[1], low=space.low, high=space.high)
+        self._build(dims, seed_generators(seeds))
+        self.actor.normalizer.fit(*(d.union.observations for d in data))
         self.device = torch.device(device)
         self.actor.to(self.device)
-        observations = torch.tensor(union.observations, device=self.device)  # copy: views are read-only
-        actions = torch.tensor(union.actions, device=self.device)
+        steps = SeedSteps([d.union for d in data], self.device)
+        rngs = [np.random.default_rng(seed) for seed in seeds]
         optimizer = torch.optim.Adam(self.actor.parameters(), lr=self.config.learning_rate)
-        log, logged = [], log_steps(budget.updates)
+        logs, logged = [[] for _ in seeds], log_steps(budget.updates)
         for step in training_steps(budget, f"{self.name} fit", progress, on_checkpoint):
-            batch = torch.as_tensor(union.sample_steps(rng, self.config.batch_size), device=self.device)
-            loss = ((self.actor(observations[batch]) - actions[batch]) ** 2).mean()
+            batch = steps.sample(rngs, self.config.batch_size)  # [K, B]
+            losses = ((self.actor(steps["observations"][batch]) - steps["actions"][batch]) ** 2).mean(dim=(1, 2))
             optimizer.zero_grad(set_to_none=True)
-            loss.backward()
+            losses.sum().backward()  # the seeds share no parameter: each gets its own loss's gradient
             optimizer.step()
             if step in logged:
-                log.append({"update": step, "bc_loss": loss.item()})
+                for log, loss in zip(logs, losses.tolist()):
+                    log.append({"update": step, "bc_loss": loss})
         self.actor.eval()
-        return log
+        return logs
+
+    def seed_agent(self, k: int) -> BC:
+        agent = BC(self.config)
+        agent._build(self._dims)
+        load_seed(agent.actor, self.actor, k).to(self.device).eval()
+        agent.device = self.device
+        return agent
 
     @torch.no_grad()
     def act(self, observations: np.ndarray) -> np.ndarray:
@@ -107,10 +131,7 @@ class BC:
     def load(self, path) -> None:
         checkpoint = load_checkpoint(path)
         self.config = config_from(BCConfig, checkpoint["config"])
-        dims = checkpoint["extra"]
-        self._build(
-            dims["obs_dim"], dims["act_dim"], np.asarray(dims["low"], np.float32), np.asarray(dims["high"], np.float32)
-        )
+        self._build(checkpoint["extra"])
         self.actor.load_state_dict(checkpoint["modules"]["actor"])
         self.actor.eval()
         self.device = torch.device("cpu")

@@ -1,11 +1,19 @@
 """Small torch helpers that any agent may use: networks, seeding, observation normalization,
-checkpoints and a quiet-when-not-a-terminal progress bar. They are part of the public API."""
+checkpoints and a quiet-when-not-a-terminal progress bar. They are part of the public API.
+
+Seed stacks: K seeds of one job can train as one model whose parameters carry a leading seed
+axis (``StackedLinear``, ``mlp(..., generators=...)``, ``Normalizer(dim, seeds=K)``), on inputs
+[K, B, ...] that hold one batch per seed. A stacked module's state is that of its single-seed
+twin with the seed axis in front (shared tensors, such as action bounds, without it), so
+:func:`load_seed` copies seed k into the twin, which then acts, saves and loads as usual.
+"""
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import random
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -23,35 +31,105 @@ def seed_everything(seed: int) -> torch.Generator:
     return torch.Generator().manual_seed(seed)
 
 
+def seed_generators(seeds: Sequence[int], device: str | torch.device = "cpu") -> list[torch.Generator]:
+    """One torch generator per seed, seeded with it: a seed's draws never depend on the others."""
+    return [torch.Generator(device=device).manual_seed(int(seed)) for seed in seeds]
+
+
+class StackedLinear(nn.Module):
+    """K independent ``nn.Linear(in_features, out_features)``, one per seed: x [K, B, in] ->
+    [K, B, out]. Seed k's slice (weight [k]: [out, in], bias [k]: [1, out]) is initialised exactly
+    as ``nn.Linear`` initialises itself, drawn from ``generators[k]``."""
+
+    def __init__(self, in_features: int, out_features: int, generators: Sequence[torch.Generator], bias: bool = True):
+        super().__init__()
+        self.in_features, self.out_features = in_features, out_features
+        weights, biases = [], []
+        for generator in generators:  # nn.Linear.reset_parameters, with the seed's generator
+            weight = torch.empty(out_features, in_features)
+            nn.init.kaiming_uniform_(weight, a=math.sqrt(5), generator=generator)
+            weights.append(weight)
+            if bias:
+                bound = 1 / math.sqrt(in_features) if in_features > 0 else 0.0
+                biases.append(torch.empty(1, out_features).uniform_(-bound, bound, generator=generator))
+        self.weight = nn.Parameter(torch.stack(weights))
+        self.bias = nn.Parameter(torch.stack(biases)) if bias else None
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.bias is None:
+            return torch.bmm(x, self.weight.transpose(1, 2))
+        return torch.baddbmm(self.bias, x, self.weight.transpose(1, 2))
+
+
+def linear(
+    in_features: int, out_features: int, bias: bool = True, generators: Sequence[torch.Generator] | None = None
+) -> nn.Module:
+    """``nn.Linear`` (initialised from torch's global generator), or with ``generators`` a
+    :class:`StackedLinear` of one slice per generator."""
+    if generators is None:
+        return nn.Linear(in_features, out_features, bias=bias)
+    return StackedLinear(in_features, out_features, generators, bias=bias)
+
+
+def weight_product(layer: nn.Module, x: torch.Tensor, columns: slice = slice(None)) -> torch.Tensor:
+    """x @ W[:, columns].T without the bias, for an ``nn.Linear`` ([B, in]) or a
+    :class:`StackedLinear` ([K, B, in]): the layer's Jacobian applied to a tangent."""
+    if isinstance(layer, StackedLinear):
+        return torch.bmm(x, layer.weight[:, :, columns].transpose(1, 2))
+    return x @ layer.weight[:, columns].T
+
+
 def mlp(
     in_dim: int,
     out_dim: int,
     hidden: Iterable[int] = (256, 256),
     activation: type[nn.Module] = nn.ReLU,
     output_activation: type[nn.Module] | None = None,
+    generators: Sequence[torch.Generator] | None = None,
 ) -> nn.Sequential:
+    """Linear layers of the widths ``hidden`` with ``activation`` between them; with
+    ``generators``, one stacked network per generator (inputs [K, B, in_dim])."""
     layers: list[nn.Module] = []
     last = in_dim
     for width in hidden:
-        layers += [nn.Linear(last, width), activation()]
+        layers += [linear(last, width, generators=generators), activation()]
         last = width
-    layers.append(nn.Linear(last, out_dim))
+    layers.append(linear(last, out_dim, generators=generators))
     if output_activation is not None:
         layers.append(output_activation())
     return nn.Sequential(*layers)
 
 
+@torch.no_grad()
+def load_seed(single: nn.Module, stacked: nn.Module, k: int) -> nn.Module:
+    """Copy seed k of ``stacked`` into ``single``, its single-seed twin: each tensor of the
+    stacked state is the twin's with a leading seed axis, or the twin's itself where all seeds
+    share it. Returns ``single``."""
+    own = single.state_dict()
+    state = {
+        key: value if value.shape == own[key].shape else value[k].reshape(own[key].shape)
+        for key, value in stacked.state_dict().items()
+    }
+    single.load_state_dict(state)
+    return single
+
+
 class Normalizer(nn.Module):
-    """Standardizes observations with statistics of the training data (saved with the agent)."""
+    """Standardizes observations with statistics of the training data (saved with the agent).
+    With ``seeds = K`` it holds K sets of statistics, [K, 1, dim], for inputs [K, B, dim]."""
 
-    def __init__(self, dim: int):
+    def __init__(self, dim: int, seeds: int | None = None):
         super().__init__()
-        self.register_buffer("mean", torch.zeros(dim))
-        self.register_buffer("std", torch.ones(dim))
+        shape = (dim,) if seeds is None else (seeds, 1, dim)
+        self.register_buffer("mean", torch.zeros(shape))
+        self.register_buffer("std", torch.ones(shape))
 
-    def fit(self, observations: np.ndarray) -> Normalizer:
-        self.mean.copy_(torch.as_tensor(observations.mean(axis=0)))
-        self.std.copy_(torch.as_tensor(observations.std(axis=0) + 1e-3))
+    def fit(self, *observations: np.ndarray) -> Normalizer:
+        """The statistics of ``observations`` (one array per seed when stacked)."""
+        mean = np.stack([o.mean(axis=0) for o in observations])
+        std = np.stack([o.std(axis=0) + 1e-3 for o in observations])
+        self.mean.copy_(torch.as_tensor(mean).reshape(self.mean.shape))
+        self.std.copy_(torch.as_tensor(std).reshape(self.std.shape))
         return self
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -113,3 +191,63 @@ def log_steps(updates: int, points: int = 20) -> set[int]:
     """``points`` update numbers spread evenly over 1..updates, the last among them: where a
     training log records its entries."""
     return {max(1, round(updates * (i + 1) / points)) for i in range(points)}
+
+
+class SeedSteps:
+    """One part (D_U or D_N) of each seed's data with its step arrays concatenated on the device,
+    so that a batch of rows per seed is one [K, B] gather. Seed k's rows come from its own rng,
+    drawn as ``Trajectories.sample_steps`` draws them alone."""
+
+    def __init__(self, parts: Sequence, device: torch.device, keys: Iterable[str] = ("observations", "actions")):
+        self.parts, self.device = list(parts), device
+        self.offsets = np.cumsum([0] + [part.num_steps for part in self.parts[:-1]])
+        self.tensors = {  # torch.tensor copies: the agent views are read-only
+            key: torch.tensor(np.concatenate([getattr(part, key) for part in self.parts]), device=device)
+            for key in keys
+        }
+
+    def __getitem__(self, key: str) -> torch.Tensor:
+        return self.tensors[key]
+
+    def sample(self, rngs: Sequence[np.random.Generator], batch_size: int) -> torch.Tensor:
+        """[K, batch_size] rows of the concatenation, seed k's inside its own part."""
+        rows = [
+            part.sample_steps(rng, batch_size) + offset for part, rng, offset in zip(self.parts, rngs, self.offsets)
+        ]
+        return torch.as_tensor(np.stack(rows), device=self.device)
+
+    def padded(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every row of every seed, [K, N_max] (shorter parts padded with their last row), and the
+        mask of the real ones: for a pass over all of each seed's data."""
+        longest = max(part.num_steps for part in self.parts)
+        index = np.arange(longest)
+        rows = [np.minimum(index, part.num_steps - 1) + o for part, o in zip(self.parts, self.offsets)]
+        mask = [index < part.num_steps for part in self.parts]
+        return torch.as_tensor(np.stack(rows), device=self.device), torch.as_tensor(np.stack(mask), device=self.device)
+
+
+class SeedStack:
+    """For agents that train K seeds of one job as one stacked model.
+
+    The agent defines ``fit_seeds(data, budget, seeds, *, device, progress, on_checkpoint)``:
+    ``data`` holds each seed's :class:`AgentData` (a seed's split is its own), and it returns
+    one training log per seed; then ``seed_agent(k)`` is seed k as a single-seed agent of its
+    own (copies of that seed's modules), whose act, save and load are those of a fitted agent.
+    The agent's single-seed ``fit`` is a stack of one (this class's), so there is one training
+    loop; at a checkpoint inside ``fit`` the agent acts as its seed as it stands."""
+
+    def fit(self, data, budget, seed: int, *, device: str = "cpu", progress: bool = False, on_checkpoint=None):
+        def checkpoint(update: int) -> None:  # the harness calls self.act meanwhile
+            stacked = dict(self.__dict__)
+            self.__dict__.update(self.seed_agent(0).__dict__)
+            try:
+                on_checkpoint(update)
+            finally:
+                self.__dict__.clear()
+                self.__dict__.update(stacked)
+
+        (log,) = self.fit_seeds(
+            [data], budget, [seed], device=device, progress=progress, on_checkpoint=on_checkpoint and checkpoint
+        )
+        self.__dict__.update(self.seed_agent(0).__dict__)
+        return log

@@ -1,0 +1,65 @@
+"""K seeds trained as one stacked model (``fit_seeds``) against K separate runs: the same training
+logs and the same actions, for every built-in agent, within floating-point tolerance."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from helpers import toy_agent_data
+from safeneg_bench.agents.protocol import Budget
+from safeneg_bench.algorithms.bc import BC, BCConfig
+
+SEEDS = [0, 1, 2]
+UPDATES = 300
+
+# Small networks and batches: the equivalence does not depend on their size, the test's time does.
+AGENTS = {"bc": (BC, BCConfig(hidden=(64, 64), batch_size=64))}
+
+
+@pytest.fixture(scope="module")
+def seed_data():
+    """Each seed's own split, as in a sweep (a job's split is drawn with its seed)."""
+    return [toy_agent_data(shift=0.5, seed=seed) for seed in SEEDS]
+
+
+def assert_logs_close(stacked: list[dict], single: list[dict]) -> None:
+    assert [e["update"] for e in stacked] == [e["update"] for e in single] and stacked
+    for a, b in zip(stacked, single):
+        assert a.keys() == b.keys()
+        for key in a:  # NaN where a loss is not computed yet (equal_nan)
+            np.testing.assert_allclose(a[key], b[key], rtol=1e-4, atol=1e-5, err_msg=f"{key} at update {a['update']}")
+
+
+@pytest.mark.parametrize("name", list(AGENTS))
+def test_stacked_seeds_train_and_act_as_separate_runs(name, seed_data, tmp_path):
+    agent_class, config = AGENTS[name]
+    budget = Budget("test", UPDATES, checkpoints=(UPDATES // 2,))
+    obs = np.concatenate([d.union.observations[:32] for d in seed_data])
+    stacked = agent_class(config)
+    midway: list[list[np.ndarray]] = []  # each seed's actions at the checkpoint, as the harness reads them
+    logs = stacked.fit_seeds(
+        seed_data,
+        budget,
+        SEEDS,
+        on_checkpoint=lambda update: midway.append([stacked.seed_agent(k).act(obs) for k in range(3)]),
+    )
+    assert len(midway) == 1 and len(logs) == len(SEEDS)
+
+    def fit_single(data, seed):
+        single, seen = agent_class(config), []
+        log = single.fit(data, budget, seed, on_checkpoint=lambda update: seen.append(single.act(obs)))
+        return single, log, seen
+
+    for k, (seed, data) in enumerate(zip(SEEDS, seed_data)):
+        single, log, single_midway = fit_single(data, seed)
+        assert_logs_close(logs[k], log)
+        np.testing.assert_allclose(midway[0][k], single_midway[0], rtol=1e-4, atol=1e-5)
+        seed_agent = stacked.seed_agent(k)
+        actions = seed_agent.act(obs)
+        np.testing.assert_allclose(actions, single.act(obs), rtol=1e-4, atol=1e-5)
+        seed_agent.save(tmp_path / f"seed{k}.pt")  # loadable by a plain single-seed agent, acting alike
+        loaded = agent_class()
+        loaded.load(tmp_path / f"seed{k}.pt")
+        np.testing.assert_array_equal(loaded.act(obs), actions)
+    assert not np.allclose(stacked.seed_agent(0).act(obs), stacked.seed_agent(1).act(obs))  # seeds differ
