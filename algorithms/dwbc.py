@@ -50,7 +50,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from safeneg_bench.agents.nn import log_steps, seed_everything, training_steps
+from safeneg_bench.agents.nn import SeedSteps, linear, log_steps, seed_generators, training_steps
 from safeneg_bench.agents.policies import ActorAgent, TanhGaussianActor, weighted_bc_loss
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.data.views import AgentData
@@ -75,13 +75,27 @@ class DWBCConfig:
 
 class Discriminator(nn.Module):
     """d(s, a, log pi) = clip(sigmoid(f([relu(W1 [s; a]); relu(W2 log pi)])), 0.1, 0.9).
-    Observations arrive normalized (the actor's normalizer), log pi already rescaled."""
+    Observations arrive normalized (the actor's normalizer), log pi already rescaled. With
+    ``generators``, one discriminator per seed stacked (inputs [K, B, ...])."""
 
-    def __init__(self, obs_dim: int, act_dim: int, branch: int, hidden: int, clip: tuple[float, float]):
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        branch: int,
+        hidden: int,
+        clip: tuple[float, float],
+        generators: list[torch.Generator] | None = None,
+    ):
         super().__init__()
-        self.state_action = nn.Linear(obs_dim + act_dim, branch)
-        self.log_pi = nn.Linear(act_dim, branch)
-        self.head = nn.Sequential(nn.ReLU(), nn.Linear(2 * branch, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+        self.state_action = linear(obs_dim + act_dim, branch, generators=generators)
+        self.log_pi = linear(act_dim, branch, generators=generators)
+        self.head = nn.Sequential(
+            nn.ReLU(),
+            linear(2 * branch, hidden, generators=generators),
+            nn.ReLU(),
+            linear(hidden, 1, generators=generators),
+        )
         self.low, self.high = clip
 
     def forward(self, obs: torch.Tensor, actions: torch.Tensor, log_pi: torch.Tensor) -> torch.Tensor:
@@ -96,8 +110,9 @@ def rescale_log_pi(log_pi: torch.Tensor, log_pi_range: tuple[float, float]) -> t
 
 
 def pu_loss(d_known: torch.Tensor, d_unlabeled: torch.Tensor, eta: float) -> torch.Tensor:
-    """(eta E_K[-log d] + E_U[-log(1 - d)] - eta E_K[-log(1 - d)]) / eta, K = D_N."""
-    return (-torch.log(d_known) - torch.log(1 - d_unlabeled) / eta + torch.log(1 - d_known)).mean()
+    """(eta E_K[-log d] + E_U[-log(1 - d)] - eta E_K[-log(1 - d)]) / eta, K = D_N; the
+    expectations over the last axis (one loss per seed of a stack)."""
+    return (-torch.log(d_known) - torch.log(1 - d_unlabeled) / eta + torch.log(1 - d_known)).mean(-1)
 
 
 def policy_weights(d: torch.Tensor, alpha: float, eta: float) -> torch.Tensor:
@@ -124,80 +139,84 @@ class DWBC(ActorAgent):
         self.discriminator: Discriminator | None = None
         self.device = torch.device("cpu")
 
-    def fit(
+    def fit_seeds(
         self,
-        data: AgentData,
+        data: list[AgentData],
         budget: Budget,
-        seed: int,
+        seeds: list[int],
         *,
         device: str = "cpu",
         progress: bool = False,
         on_checkpoint=None,
-    ) -> list[dict]:
+    ) -> list[list[dict]]:
+        """One actor and discriminator per seed, trained together, each on its own data (SeedStack)."""
         cfg = self.config
-        seed_everything(seed)
-        rng = np.random.default_rng(seed)
+        generators = seed_generators(seeds)
+        rngs = [np.random.default_rng(seed) for seed in seeds]
         self.device = torch.device(device)
-        neg, union = data.non_preferred, data.union
+        space, union = data[0].action_space, data[0].union
         obs_dim, act_dim = union.observations.shape[1], union.actions.shape[1]
         self.actor = TanhGaussianActor(
             obs_dim,
             act_dim,
             cfg.actor_hidden,
-            data.action_space.low,
-            data.action_space.high,
+            space.low,
+            space.high,
             mean_clip=cfg.mean_clip,
             action_eps=cfg.action_eps,
+            generators=generators,
         )
-        self.actor.normalizer.fit(np.concatenate([neg.observations, union.observations]))
+        self.actor.normalizer.fit(*(np.concatenate([d.non_preferred.observations, d.union.observations]) for d in data))
         self.discriminator = Discriminator(
-            obs_dim, act_dim, cfg.discriminator_branch, cfg.discriminator_hidden, cfg.discriminator_clip
+            obs_dim, act_dim, cfg.discriminator_branch, cfg.discriminator_hidden, cfg.discriminator_clip, generators
         )
         self.actor.to(self.device)
         self.discriminator.to(self.device)
-        tensors = {
-            key: (
-                torch.tensor(part.observations, device=self.device),  # copies: views are read-only
-                torch.tensor(part.actions, device=self.device),
-            )
-            for key, part in (("N", neg), ("U", union))
+        parts = {
+            "N": SeedSteps([d.non_preferred for d in data], self.device),
+            "U": SeedSteps([d.union for d in data], self.device),
         }
         policy_opt = torch.optim.Adam(
             self.actor.parameters(), lr=cfg.learning_rate, weight_decay=cfg.policy_weight_decay
         )
         disc_opt = torch.optim.Adam(self.discriminator.parameters(), lr=cfg.learning_rate)
 
-        def score(key: str, rows: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-            obs, act = (t[torch.as_tensor(rows, device=self.device)] for t in tensors[key])
+        def score(key: str) -> tuple[torch.Tensor, torch.Tensor]:
+            """d and log pi of a batch of each seed's rows of D_N or D_U, [K, B] each."""
+            rows = parts[key].sample(rngs, cfg.batch_size)
+            obs, act = parts[key]["observations"][rows], parts[key]["actions"][rows]
             log_pi = self.actor.log_prob_per_dim(obs, act)
             d = self.discriminator(self.actor.normalizer(obs), act, rescale_log_pi(log_pi, cfg.log_pi_range))
             return d, log_pi.sum(-1)
 
-        log, logged, disc_loss = [], log_steps(budget.updates), torch.tensor(float("nan"))
+        logs, logged = [[] for _ in seeds], log_steps(budget.updates)
+        disc_loss = torch.full((len(seeds),), float("nan"))
         for step in training_steps(budget, f"{self.name} fit", progress, on_checkpoint):
-            d_union, log_pi_union = score("U", union.sample_steps(rng, cfg.batch_size))
+            d_union, log_pi_union = score("U")
             # The authors update the discriminator on every 100th iteration only (1-based count).
             # D_N enters nothing else, so it is sampled only then.
             if step % cfg.discriminator_update_every == 0:
-                d_neg, _ = score("N", neg.sample_steps(rng, cfg.batch_size))
-                disc_loss = pu_loss(d_neg, d_union, cfg.eta)
+                d_neg, _ = score("N")
+                disc_loss = pu_loss(d_neg, d_union, cfg.eta)  # [K]: the seeds share no parameter
                 disc_opt.zero_grad(set_to_none=True)
-                disc_loss.backward()
+                disc_loss.sum().backward()
                 disc_opt.step()
             weights = policy_weights(d_union, cfg.alpha, cfg.eta)
             policy_loss = weighted_bc_loss(log_pi_union, weights)
             policy_opt.zero_grad(set_to_none=True)
-            policy_loss.backward()
+            policy_loss.sum().backward()
             policy_opt.step()
             if step in logged:
-                log.append(
-                    {
-                        "update": step,
-                        "policy_loss": policy_loss.item(),
-                        "discriminator_loss": disc_loss.item(),
-                        "weight_mean": weights.mean().item(),
-                        "weight_std": weights.std().item(),
-                    }
-                )
+                values = zip(*(v.tolist() for v in (policy_loss, disc_loss, weights.mean(-1), weights.std(-1))))
+                for log, (policy, disc, mean, std) in zip(logs, values):
+                    log.append(
+                        {
+                            "update": step,
+                            "policy_loss": policy,
+                            "discriminator_loss": disc,
+                            "weight_mean": mean,
+                            "weight_std": std,
+                        }
+                    )
         self.actor.eval()
-        return log
+        return logs

@@ -9,12 +9,25 @@ import pytest
 from helpers import toy_agent_data
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.algorithms.bc import BC, BCConfig
+from safeneg_bench.algorithms.dwbc import DWBC, DWBCConfig
 
 SEEDS = [0, 1, 2]
 UPDATES = 300
 
 # Small networks and batches: the equivalence does not depend on their size, the test's time does.
-AGENTS = {"bc": (BC, BCConfig(hidden=(64, 64), batch_size=64))}
+AGENTS = {
+    "bc": (BC, BCConfig(hidden=(64, 64), batch_size=64)),
+    "dwbc": (
+        DWBC,
+        DWBCConfig(
+            actor_hidden=(64, 64),
+            discriminator_branch=32,
+            discriminator_hidden=64,
+            batch_size=64,
+            discriminator_update_every=10,
+        ),
+    ),
+}
 
 
 @pytest.fixture(scope="module")

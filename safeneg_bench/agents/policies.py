@@ -17,13 +17,23 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from safeneg_bench.agents.nn import ActionBounds, Normalizer, config_from, load_checkpoint, mlp, save_checkpoint
+from safeneg_bench.agents.nn import (
+    ActionBounds,
+    Normalizer,
+    SeedStack,
+    config_from,
+    load_checkpoint,
+    load_seed,
+    mlp,
+    save_checkpoint,
+)
 
 
 class TanhGaussianActor(nn.Module):
     """obs -> normalize -> MLP -> (mean, log_std) of a Gaussian on pre-tanh actions; actions are
     tanh of a sample, scaled to the action bounds. ``forward`` is the deterministic policy
-    center + scale * tanh(mean), what both authors evaluate."""
+    center + scale * tanh(mean), what both authors evaluate. With ``generators``, one actor per
+    seed stacked (observations [K, B, obs_dim]); ``spec`` describes the single-seed actor."""
 
     def __init__(
         self,
@@ -36,6 +46,7 @@ class TanhGaussianActor(nn.Module):
         mean_clip: float,
         log_std_range: tuple[float, float] = (-5.0, 2.0),
         action_eps: float = 1e-6,
+        generators: list[torch.Generator] | None = None,
     ):
         super().__init__()
         self.spec = dict(
@@ -48,9 +59,9 @@ class TanhGaussianActor(nn.Module):
             log_std_range=[float(v) for v in log_std_range],
             action_eps=float(action_eps),
         )
-        self.normalizer = Normalizer(obs_dim)
+        self.normalizer = Normalizer(obs_dim, seeds=None if generators is None else len(generators))
         # One linear output layer of width 2 * act_dim is the authors' two heads (mean, log std) side by side.
-        self.net = mlp(obs_dim, 2 * act_dim, tuple(hidden))
+        self.net = mlp(obs_dim, 2 * act_dim, tuple(hidden), generators=generators)
         self.bounds = ActionBounds(low, high)
         self.mean_clip = float(mean_clip)
         self.log_std_min, self.log_std_max = (float(v) for v in log_std_range)
@@ -78,7 +89,7 @@ class TanhGaussianActor(nn.Module):
         return self.bounds.from_unit(torch.tanh(mean))
 
     def log_prob_per_dim(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """log pi(a_i | s) per action dimension, [B, act_dim] (the factors of the diagonal density).
+        """log pi(a_i | s) per action dimension, [(K,) B, act_dim] (the factors of the diagonal density).
 
         Dataset actions on the bound would make atanh infinite, so they are pulled inside by
         ``action_eps`` as both authors do. The tanh Jacobian uses the stable form
@@ -91,14 +102,15 @@ class TanhGaussianActor(nn.Module):
         return gaussian - log_jacobian - self.bounds.scale.log()
 
     def log_prob(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """log pi(a | s), [B]."""
+        """log pi(a | s), [(K,) B]."""
         return self.log_prob_per_dim(obs, actions).sum(-1)
 
 
 def weighted_bc_loss(log_prob: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
-    """-E[w log pi(a|s)]: behaviour cloning by weighted maximum likelihood. The weights are
-    constants for the policy (both authors stop their gradient)."""
-    return -(weights.detach() * log_prob).mean()
+    """-E[w log pi(a|s)]: behaviour cloning by weighted maximum likelihood, over the last axis
+    (one loss per seed of a stack). The weights are constants for the policy (both authors stop
+    their gradient)."""
+    return -(weights.detach() * log_prob).mean(-1)
 
 
 @torch.no_grad()
@@ -121,11 +133,19 @@ def load_actor_checkpoint(path: str | Path, config_class: type):
     return config, actor.eval()
 
 
-class ActorAgent:
+class ActorAgent(SeedStack):
     """act / save / load for agents whose actions come from one :class:`TanhGaussianActor`
-    (``self.actor``) and whose config is ``config_class`` (DWBC, SafeDICE)."""
+    (``self.actor``, stacked after ``fit_seeds``) and whose config is ``config_class`` (DWBC,
+    SafeDICE)."""
 
     config_class: type
+
+    def seed_agent(self, k: int):
+        """Seed k of a stacked fit, as a single-seed agent (its actor is what acts and is saved)."""
+        agent = type(self)(self.config)
+        agent.actor = load_seed(TanhGaussianActor.from_spec(self.actor.spec), self.actor, k).to(self.device).eval()
+        agent.device = self.device
+        return agent
 
     def act(self, observations: np.ndarray) -> np.ndarray:
         return deterministic_actions(self.actor, observations, self.device)
