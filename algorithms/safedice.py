@@ -55,7 +55,16 @@ import torch.nn.functional as F
 from torch import nn
 
 from safeneg_bench.agents.discriminators import gradient_penalty, interpolate
-from safeneg_bench.agents.nn import log_steps, mlp, seed_everything, training_steps
+from safeneg_bench.agents.nn import (
+    SeedSteps,
+    StackedLinear,
+    linear,
+    load_seed,
+    log_steps,
+    mlp,
+    seed_generators,
+    training_steps,
+)
 from safeneg_bench.agents.policies import ActorAgent, TanhGaussianActor, weighted_bc_loss
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.data.views import AgentData
@@ -79,24 +88,35 @@ class SafeDICEConfig:
 
 def normalized_weights(advantages: torch.Tensor) -> torch.Tensor:
     """w_i / mean(w) with w = exp(adv - 1): identical to B * softmax(adv), which is how it is
-    computed, because exp overflows to inf (and the ratio to NaN) once an advantage passes ~88."""
-    return len(advantages) * torch.softmax(advantages.detach(), dim=0)
+    computed, because exp overflows to inf (and the ratio to NaN) once an advantage passes ~88.
+    Over the batch, the last axis (per seed in a stack)."""
+    return advantages.shape[-1] * torch.softmax(advantages.detach(), dim=-1)
 
 
-def _he_mlp(in_dim: int, hidden: tuple[int, ...]) -> nn.Sequential:
-    """Scalar-output MLP without output bias, He-normal kernels, zero biases (authors' Critic)."""
-    net = mlp(in_dim, 1, hidden)
-    net[-1] = nn.Linear(hidden[-1], 1, bias=False)
-    _he_normal_(net)
+def _he_mlp(in_dim: int, hidden: tuple[int, ...], generators: list[torch.Generator] | None = None) -> nn.Sequential:
+    """Scalar-output MLP without output bias, He-normal kernels, zero biases (authors' Critic);
+    stacked, one per generator, with ``generators``."""
+    net = mlp(in_dim, 1, hidden, generators=generators)
+    net[-1] = linear(hidden[-1], 1, bias=False, generators=generators)
+    _he_normal_(net, generators)
     return net
 
 
-def _he_normal_(module: nn.Module) -> None:
+@torch.no_grad()
+def _he_normal_(module: nn.Module, generators: list[torch.Generator] | None = None) -> None:
+    """He-normal kernels, zero biases; a stacked layer's seed k drawn from ``generators[k]``."""
     for layer in module.modules():
         if isinstance(layer, nn.Linear):
             nn.init.kaiming_normal_(layer.weight, nonlinearity="relu")
-            if layer.bias is not None:
-                nn.init.zeros_(layer.bias)
+        elif isinstance(layer, StackedLinear):
+            for weight, generator in zip(layer.weight, generators):
+                weight.copy_(
+                    nn.init.kaiming_normal_(torch.empty_like(weight), nonlinearity="relu", generator=generator)
+                )
+        else:
+            continue
+        if layer.bias is not None:
+            nn.init.zeros_(layer.bias)
 
 
 def safedice_alpha(logits: torch.Tensor, margin: float) -> float:
@@ -154,86 +174,90 @@ class SafeDICE(ActorAgent):
         )
         return normalized_weights(self._advantage(self._rewards(obs, act), obs, nxt, term)).cpu().numpy()
 
-    def fit(
+    def seed_agent(self, k: int) -> SafeDICE:
+        """Seed k of a stacked fit, with its discriminator, nu and reward statistics (dice_weights)."""
+        agent = super().seed_agent(k)
+        obs_dim, act_dim = self.actor.spec["obs_dim"], self.actor.spec["act_dim"]
+        hidden = tuple(self.config.hidden)
+        agent.discriminator = load_seed(_he_mlp(obs_dim + act_dim, hidden), self.discriminator, k).to(self.device)
+        agent.nu = load_seed(_he_mlp(obs_dim, hidden), self.nu, k).to(self.device)
+        agent.alpha, agent.reward_mean, agent.reward_std = (values[k] for values in self._reward_stats)
+        return agent
+
+    def fit_seeds(
         self,
-        data: AgentData,
+        data: list[AgentData],
         budget: Budget,
-        seed: int,
+        seeds: list[int],
         *,
         device: str = "cpu",
         progress: bool = False,
         on_checkpoint=None,
-    ) -> list[dict]:
+    ) -> list[list[dict]]:
+        """The networks of each seed, trained together, each on its own data (SeedStack)."""
         cfg = self.config
-        generator = seed_everything(seed)
-        rng = np.random.default_rng(seed)
+        init, noise = seed_generators(seeds), seed_generators(seeds)  # networks' draws apart from training's
+        rngs = [np.random.default_rng(seed) for seed in seeds]
         self.device = dev = torch.device(device)
-        neg, union = data.non_preferred, data.union
+        space, union = data[0].action_space, data[0].union
         obs_dim, act_dim = union.observations.shape[1], union.actions.shape[1]
         self.actor = TanhGaussianActor(
             obs_dim,
             act_dim,
             cfg.hidden,
-            data.action_space.low,
-            data.action_space.high,
+            space.low,
+            space.high,
             mean_clip=cfg.mean_clip,
             action_eps=cfg.action_eps,
+            generators=init,
         )
-        _he_normal_(self.actor.net)
-        self.actor.normalizer.fit(np.concatenate([neg.observations, union.observations]))
-        self.discriminator = _he_mlp(obs_dim + act_dim, cfg.hidden)
-        self.nu = _he_mlp(obs_dim, cfg.hidden)
+        _he_normal_(self.actor.net, init)
+        self.actor.normalizer.fit(*(np.concatenate([d.non_preferred.observations, d.union.observations]) for d in data))
+        self.discriminator = _he_mlp(obs_dim + act_dim, cfg.hidden, init)
+        self.nu = _he_mlp(obs_dim, cfg.hidden, init)
         for module in (self.actor, self.discriminator, self.nu):
             module.to(dev)
-        N = {k: torch.tensor(getattr(neg, k), device=dev) for k in ("observations", "actions", "next_observations")}
-        U = {
-            k: torch.tensor(getattr(union, k), device=dev)  # copies: views are read-only
-            for k in ("observations", "actions", "next_observations", "terminals")
-        }
-        starts = torch.as_tensor(union.starts, device=dev)
+        N = SeedSteps([d.non_preferred for d in data], dev, ("observations", "actions", "next_observations"))
+        U = SeedSteps([d.union for d in data], dev, ("observations", "actions", "next_observations", "terminals"))
         disc_opt = torch.optim.Adam(self.discriminator.parameters(), lr=cfg.discriminator_lr)
         nu_opt = torch.optim.Adam(self.nu.parameters(), lr=cfg.nu_lr)
         actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr)
         pretrain = int(round(budget.updates * cfg.pretrain_fraction))
-        B = cfg.batch_size
-
-        def rows(part, n):
-            return torch.as_tensor(part.sample_steps(rng, n), device=dev)
+        B, K = cfg.batch_size, len(seeds)
+        self._reward_stats = ([float("nan")] * K,) * 3  # alpha, reward mean and std of each seed
 
         def uniform():
-            return torch.rand(B, 1, generator=generator).to(dev)
+            return torch.stack([torch.rand(B, 1, generator=g) for g in noise]).to(dev)  # [K, B, 1]
 
-        log, logged, losses = [], log_steps(budget.updates), {}
+        def initial_states() -> torch.Tensor:
+            """B rows of each seed's D_U trajectory starts, [K, B]."""
+            rows = [p.starts[r.integers(0, len(p.starts), B)] + o for p, r, o in zip(U.parts, rngs, U.offsets)]
+            return torch.as_tensor(np.stack(rows), device=dev)
+
+        logs, logged, losses = [[] for _ in seeds], log_steps(budget.updates), {}
         for step in training_steps(budget, f"{self.name} fit", progress, on_checkpoint):
             if step <= pretrain:  # item 1
-                i_n, i_u = rows(neg, B), rows(union, B)
+                i_n, i_u = N.sample(rngs, B), U.sample(rngs, B)
                 x_neg = self._disc_input(N["observations"][i_n], N["actions"][i_n])
                 x_union = self._disc_input(U["observations"][i_u], U["actions"][i_u])
                 u = uniform()
-                shuffled = x_union[torch.randperm(B, generator=generator).to(dev)]
-                mixed = torch.cat([interpolate(x_neg, x_union, u), interpolate(shuffled, x_union, u)])
-                gan = F.softplus(-self.discriminator(x_neg)).mean() + F.softplus(self.discriminator(x_union)).mean()
+                order = torch.stack([torch.randperm(B, generator=g) for g in noise]).to(dev)
+                shuffled = x_union.gather(1, order[..., None].expand_as(x_union))
+                mixed = torch.cat([interpolate(x_neg, x_union, u), interpolate(shuffled, x_union, u)], dim=1)
+                gan = F.softplus(-self.discriminator(x_neg)).mean((1, 2)) + F.softplus(
+                    self.discriminator(x_union)
+                ).mean((1, 2))
                 loss = gan + cfg.discriminator_gp * gradient_penalty(self.discriminator, mixed, target_norm=1.0)
                 disc_opt.zero_grad(set_to_none=True)
-                loss.backward()
+                loss.sum().backward()  # [K]: the seeds share no parameter
                 disc_opt.step()
-                losses = {"discriminator_loss": loss.item()}
+                losses = {"discriminator_loss": loss.detach()}
             else:
                 if step == pretrain + 1:  # items 2-3, over all of D_U, discriminator frozen from here on
-                    with torch.no_grad():
-                        logits = torch.cat(
-                            [
-                                self.discriminator(self._disc_input(o, a)).squeeze(-1)
-                                for o, a in zip(U["observations"].split(8192), U["actions"].split(8192))
-                            ]
-                        )
-                        self.alpha = safedice_alpha(logits, cfg.alpha_margin)
-                        raw = safedice_reward(logits, self.alpha)
-                        self.reward_mean, self.reward_std = float(raw.mean()), float(raw.std(correction=0))
-                        rewards = (raw - self.reward_mean) / self.reward_std
+                    rewards = self._reward_table(U)
                 # items 4-5
-                i_u, i_n = rows(union, B), rows(neg, B)
-                s0 = U["observations"][starts[torch.as_tensor(rng.integers(0, len(union.starts), B), device=dev)]]
+                i_u, i_n = U.sample(rngs, B), N.sample(rngs, B)
+                s0 = U["observations"][initial_states()]
                 obs, nxt = U["observations"][i_u], U["next_observations"][i_u]
                 adv = self._advantage(rewards[i_u], obs, nxt, U["terminals"][i_u])
                 u = uniform()
@@ -243,21 +267,45 @@ class SafeDICE(ActorAgent):
                         norm(obs),
                         interpolate(norm(N["observations"][i_n]), norm(obs), u),
                         interpolate(norm(N["next_observations"][i_n]), norm(nxt), u),
-                    ]
+                    ],
+                    dim=1,
                 )
                 nu_loss = (
-                    torch.logsumexp(adv, 0)
-                    + (1 - cfg.gamma) * self._nu(s0).mean()
+                    torch.logsumexp(adv, -1)
+                    + (1 - cfg.gamma) * self._nu(s0).mean(-1)
                     + cfg.nu_gp * gradient_penalty(self.nu, smooth_at, target_norm=0.0)
                 )
                 actor_loss = weighted_bc_loss(self.actor.log_prob(obs, U["actions"][i_u]), normalized_weights(adv))
                 nu_opt.zero_grad(set_to_none=True)
                 actor_opt.zero_grad(set_to_none=True)
-                (nu_loss + actor_loss).backward()  # disjoint parameters: one backward serves both
+                (nu_loss + actor_loss).sum().backward()  # disjoint parameters: one backward serves both
                 nu_opt.step()
                 actor_opt.step()
-                losses = {"nu_loss": nu_loss.item(), "actor_loss": actor_loss.item()}
+                losses = {"nu_loss": nu_loss.detach(), "actor_loss": actor_loss.detach()}
             if step in logged:
-                log.append({"update": step, **losses})
+                for k, log in enumerate(logs):
+                    log.append({"update": step, **{key: float(value[k]) for key, value in losses.items()}})
         self.actor.eval()
-        return log
+        return logs
+
+    @torch.no_grad()
+    def _reward_table(self, U: SeedSteps) -> torch.Tensor:
+        """Items 2-3 for each seed over its whole D_U: alpha and the standardized reward of every
+        row (aligned with U's rows); alpha and the reward statistics are kept per seed."""
+        rows, real = U.padded()
+        logits = torch.cat(
+            [
+                self.discriminator(self._disc_input(U["observations"][r], U["actions"][r])).squeeze(-1)
+                for r in rows.split(8192, dim=1)
+            ],
+            dim=1,
+        )
+        stats, rewards = [], []
+        for seed_logits in (row[mask] for row, mask in zip(logits, real)):
+            alpha = safedice_alpha(seed_logits, self.config.alpha_margin)
+            raw = safedice_reward(seed_logits, alpha)
+            mean, std = float(raw.mean()), float(raw.std(correction=0))
+            stats.append((alpha, mean, std))
+            rewards.append((raw - mean) / std)
+        self._reward_stats = tuple(list(values) for values in zip(*stats))
+        return torch.cat(rewards)

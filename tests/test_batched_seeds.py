@@ -10,9 +10,14 @@ from helpers import toy_agent_data
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.algorithms.bc import BC, BCConfig
 from safeneg_bench.algorithms.dwbc import DWBC, DWBCConfig
+from safeneg_bench.algorithms.safedice import SafeDICE, SafeDICEConfig
 
 SEEDS = [0, 1, 2]
 UPDATES = 300
+# Rounding differs between one seed's and a stack's matrix products, and a few hundred updates
+# amplify it a little; seeds differ by orders of magnitude more than these tolerances.
+LOG_TOLERANCE = dict(rtol=1e-4, atol=1e-5)
+ACTION_TOLERANCE = dict(rtol=0, atol=1e-3)
 
 # Small networks and batches: the equivalence does not depend on their size, the test's time does.
 AGENTS = {
@@ -27,6 +32,7 @@ AGENTS = {
             discriminator_update_every=10,
         ),
     ),
+    "safedice": (SafeDICE, SafeDICEConfig(hidden=(64, 64), batch_size=64)),
 }
 
 
@@ -41,7 +47,7 @@ def assert_logs_close(stacked: list[dict], single: list[dict]) -> None:
     for a, b in zip(stacked, single):
         assert a.keys() == b.keys()
         for key in a:  # NaN where a loss is not computed yet (equal_nan)
-            np.testing.assert_allclose(a[key], b[key], rtol=1e-4, atol=1e-5, err_msg=f"{key} at update {a['update']}")
+            np.testing.assert_allclose(a[key], b[key], **LOG_TOLERANCE, err_msg=f"{key} at update {a['update']}")
 
 
 @pytest.mark.parametrize("name", list(AGENTS))
@@ -67,10 +73,10 @@ def test_stacked_seeds_train_and_act_as_separate_runs(name, seed_data, tmp_path)
     for k, (seed, data) in enumerate(zip(SEEDS, seed_data)):
         single, log, single_midway = fit_single(data, seed)
         assert_logs_close(logs[k], log)
-        np.testing.assert_allclose(midway[0][k], single_midway[0], rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(midway[0][k], single_midway[0], **ACTION_TOLERANCE)
         seed_agent = stacked.seed_agent(k)
         actions = seed_agent.act(obs)
-        np.testing.assert_allclose(actions, single.act(obs), rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(actions, single.act(obs), **ACTION_TOLERANCE)
         seed_agent.save(tmp_path / f"seed{k}.pt")  # loadable by a plain single-seed agent, acting alike
         loaded = agent_class()
         loaded.load(tmp_path / f"seed{k}.pt")
