@@ -38,12 +38,15 @@ from torch import nn
 from safeneg_bench.agents.nn import (
     ActionBounds,
     Normalizer,
+    SeedStack,
+    SeedSteps,
     config_from,
     load_checkpoint,
+    load_seed,
     log_steps,
     mlp,
     save_checkpoint,
-    seed_everything,
+    seed_generators,
     training_steps,
 )
 from safeneg_bench.agents.preference import (
@@ -51,7 +54,7 @@ from safeneg_bench.agents.preference import (
     bradley_terry_loss,
     masked_mean,
     polyak_update,
-    sample_preference_pairs,
+    sample_seed_pairs,
 )
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.data.views import AgentData
@@ -78,13 +81,18 @@ class IPLConfig:
     preference_batch_size: int = 16
 
 
-class TwinQ(nn.Module):
-    """Two critics Q_1, Q_2 on (normalized obs, action); forward -> [2, N]."""
+def _seeds(generators: list[torch.Generator] | None) -> int | None:
+    return None if generators is None else len(generators)
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]):
+
+class TwinQ(nn.Module):
+    """Two critics Q_1, Q_2 on (normalized obs, action); forward -> [2, (K,) N]. The networks
+    below are stacked, one per seed, with ``generators`` (inputs [K, N, ...])."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], generators=None):
         super().__init__()
-        self.normalizer = Normalizer(obs_dim)
-        self.nets = nn.ModuleList([mlp(obs_dim + act_dim, 1, hidden) for _ in range(2)])
+        self.normalizer = Normalizer(obs_dim, _seeds(generators))
+        self.nets = nn.ModuleList([mlp(obs_dim + act_dim, 1, hidden, generators=generators) for _ in range(2)])
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         x = torch.cat([self.normalizer(obs), action], dim=-1)
@@ -92,10 +100,10 @@ class TwinQ(nn.Module):
 
 
 class ValueNetwork(nn.Module):
-    def __init__(self, obs_dim: int, hidden: tuple[int, ...]):
+    def __init__(self, obs_dim: int, hidden: tuple[int, ...], generators=None):
         super().__init__()
-        self.normalizer = Normalizer(obs_dim)
-        self.net = mlp(obs_dim, 1, hidden)
+        self.normalizer = Normalizer(obs_dim, _seeds(generators))
+        self.net = mlp(obs_dim, 1, hidden, generators=generators)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.net(self.normalizer(obs)).squeeze(-1)
@@ -104,11 +112,21 @@ class ValueNetwork(nn.Module):
 class GaussianActor(nn.Module):
     """N(tanh(mlp(obs)), exp(log_std)^2), log std a free parameter per action dimension."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], log_std_min: float, log_std_max: float):
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        hidden: tuple[int, ...],
+        log_std_min: float,
+        log_std_max: float,
+        generators=None,
+    ):
         super().__init__()
-        self.normalizer = Normalizer(obs_dim)
-        self.net = mlp(obs_dim, act_dim, hidden, output_activation=nn.Tanh)
-        self.log_std = nn.Parameter(torch.zeros(act_dim))
+        self.normalizer = Normalizer(obs_dim, _seeds(generators))
+        self.net = mlp(obs_dim, act_dim, hidden, output_activation=nn.Tanh, generators=generators)
+        self.log_std = nn.Parameter(
+            torch.zeros(act_dim) if generators is None else torch.zeros(len(generators), 1, act_dim)
+        )
         self.log_std_bounds = (log_std_min, log_std_max)
 
     def forward(self, obs: torch.Tensor) -> torch.distributions.Normal:
@@ -122,7 +140,7 @@ def expectile_loss(diff: torch.Tensor, expectile: float) -> torch.Tensor:
     return weight * diff**2
 
 
-class IPL:
+class IPL(SeedStack):
     name = "ipl"
     citation = (
         "Hejna and Sadigh, Inverse Preference Learning: Preference-based RL without a Reward Function,"
@@ -138,12 +156,14 @@ class IPL:
         self.value: ValueNetwork | None = None
         self.device = torch.device("cpu")
 
-    def _build(self, obs_dim: int, act_dim: int, low: np.ndarray, high: np.ndarray) -> None:
+    def _build(self, dims: dict, generators: list[torch.Generator] | None = None) -> None:
+        """The networks for ``dims`` (dimensions and action bounds), stacked with ``generators``."""
         cfg = self.config
-        hidden = tuple(cfg.hidden)
-        self.actor = GaussianActor(obs_dim, act_dim, hidden, cfg.log_std_min, cfg.log_std_max)
-        self.q = TwinQ(obs_dim, act_dim, hidden)
-        self.value = ValueNetwork(obs_dim, hidden)
+        hidden, obs_dim, act_dim = tuple(cfg.hidden), dims["obs_dim"], dims["act_dim"]
+        low, high = (np.asarray(dims[key], np.float32) for key in ("low", "high"))
+        self.actor = GaussianActor(obs_dim, act_dim, hidden, cfg.log_std_min, cfg.log_std_max, generators)
+        self.q = TwinQ(obs_dim, act_dim, hidden, generators)
+        self.value = ValueNetwork(obs_dim, hidden, generators)
         self.bounds = ActionBounds(low, high)
         self._dims = dict(obs_dim=obs_dim, act_dim=act_dim, low=low.tolist(), high=high.tolist())
 
@@ -158,33 +178,33 @@ class IPL:
 
     # Training ------------------------------------------------------------------------------
 
-    def _prepare(self, data: AgentData, seed: int, device: str = "cpu") -> None:
+    def _prepare(self, data: list[AgentData], seeds: list[int], device: str = "cpu") -> None:
+        """Stacked networks (one per seed), optimizers and samplers: fit_seeds' set-up."""
         cfg = self.config
-        seed_everything(seed)
-        self._rng = np.random.default_rng(seed)
+        self._rngs = [np.random.default_rng(seed) for seed in seeds]
         self._data = data
-        union = data.union
-        self._build(union.observations.shape[1], union.actions.shape[1], data.action_space.low, data.action_space.high)
-        all_obs = np.concatenate([union.observations, data.non_preferred.observations])
+        space, union = data[0].action_space, data[0].union
+        dims = dict(obs_dim=union.observations.shape[1], act_dim=union.actions.shape[1], low=space.low, high=space.high)
+        self._build(dims, seed_generators(seeds))
+        all_obs = [np.concatenate([d.union.observations, d.non_preferred.observations]) for d in data]
         for module in self._modules().values():
-            module.normalizer.fit(all_obs)
+            module.normalizer.fit(*all_obs)
         self._to(torch.device(device))
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
         self._optimizers = {
             key: torch.optim.Adam(module.parameters(), lr=cfg.learning_rate) for key, module in self._modules().items()
         }
-        self._union_tensors = {
-            key: torch.tensor(getattr(union, key), device=self.device)
-            for key in ("observations", "actions", "next_observations", "terminals")
-        }
+        self._union = SeedSteps(
+            [d.union for d in data], self.device, ("observations", "actions", "next_observations", "terminals")
+        )
 
     def _batch(self) -> tuple[PreferencePairs, dict[str, torch.Tensor]]:
-        """Preference pairs and the stacked steps [pair side 1 | pair side 2 | unlabeled]."""
+        """Each seed's preference pairs and steps [pair side 1 | pair side 2 | unlabeled], [K, N, ...]."""
         cfg = self.config
-        pairs = sample_preference_pairs(self._data, self._rng, cfg.preference_batch_size, cfg.horizon, self.device)
-        rows = torch.as_tensor(self._data.union.sample_steps(self._rng, cfg.batch_size), device=self.device)
+        pairs = sample_seed_pairs(self._data, self._rngs, cfg.preference_batch_size, cfg.horizon, self.device)
+        rows = self._union.sample(self._rngs, cfg.batch_size)
         steps = {
-            key: torch.cat([pairs.flat(key), self._union_tensors[key][rows]])
+            key: torch.cat([pairs.flat(key), self._union[key][rows]], dim=1)
             for key in ("observations", "actions", "next_observations", "terminals")
         }
         steps["actions"] = self.bounds.to_unit(steps["actions"])
@@ -192,11 +212,13 @@ class IPL:
 
     def _weighted_mean(self, values: torch.Tensor, pairs: PreferencePairs) -> torch.Tensor:
         """(1 - w) * mean over the valid preference steps + w * mean over the unlabeled steps,
-        w = replay_weight (the authors' balancing of the two sources); values [..., N]."""
+        w = replay_weight (the authors' balancing of the two sources); values [..., K, N] -> [K]."""
         n_pref = 2 * pairs.preferred.batch_size * pairs.preferred.horizon
-        mask = pairs.flat("mask")
+        mask, replay = pairs.flat("mask"), values[..., n_pref:]
         w = self.config.replay_weight
-        return (1 - w) * masked_mean(values[..., :n_pref], mask) + w * values[..., n_pref:].mean()
+        return (1 - w) * masked_mean(values[..., :n_pref], mask) + w * masked_mean(
+            replay, replay.new_ones(mask.shape[0], replay.shape[-1])
+        )
 
     def _update(self) -> dict[str, torch.Tensor]:
         cfg = self.config
@@ -216,12 +238,11 @@ class IPL:
             if cfg.target_clipping:
                 limit = 1.0 / (cfg.chi2_coeff * (1 - discount))
                 next_v = torch.maximum(torch.minimum(next_v, limit), -limit)
-        reward = self.q(obs, actions) - discount * next_v  # [2, N]
+        reward = self.q(obs, actions) - discount * next_v  # [2, K, N]
         n_pref = 2 * pairs.preferred.batch_size * pairs.preferred.horizon
-        preferred_r, non_preferred_r = pairs.split(reward[:, :n_pref])
-        q_loss = bradley_terry_loss(
-            preferred_r, non_preferred_r, pairs.preferred.mask, pairs.non_preferred.mask
-        ) + cfg.chi2_coeff * self._weighted_mean(reward**2, pairs)
+        preferred_r, non_preferred_r = pairs.split(reward[..., :n_pref])
+        preference = bradley_terry_loss(preferred_r, non_preferred_r, pairs.preferred.mask, pairs.non_preferred.mask)
+        q_loss = preference.mean(0) + cfg.chi2_coeff * self._weighted_mean(reward**2, pairs)
         self._step("q", q_loss)
 
         # 3. Actor: advantage-weighted regression with clipped weights.
@@ -232,39 +253,51 @@ class IPL:
 
         # 4. Target critics.
         polyak_update(self.q_target, self.q, cfg.tau)
-        return {
+        return {  # per seed, [K]
             "value_loss": value_loss.detach(),
             "q_loss": q_loss.detach(),
-            "implied_reward_std": reward.detach().std(),
+            "implied_reward_std": reward.detach().transpose(0, 1).flatten(1).std(-1),
         }
 
     def _step(self, key: str, loss: torch.Tensor) -> None:
+        """One optimizer step on the per-seed losses [K] (the seeds share no parameter)."""
         optimizer = self._optimizers[key]
         optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        loss.sum().backward()
         optimizer.step()
 
-    def fit(
+    def fit_seeds(
         self,
-        data: AgentData,
+        data: list[AgentData],
         budget: Budget,
-        seed: int,
+        seeds: list[int],
         *,
         device: str = "cpu",
         progress: bool = False,
         on_checkpoint=None,
-    ) -> list[dict]:
-        self._prepare(data, seed, device)
-        log, logged = [], log_steps(budget.updates)
+    ) -> list[list[dict]]:
+        """Each seed's networks, trained together on its own data (SeedStack)."""
+        self._prepare(data, seeds, device)
+        logs, logged = [[] for _ in seeds], log_steps(budget.updates)
         for step in training_steps(budget, f"{self.name} fit", progress, on_checkpoint):
             losses = self._update()
             if step in logged:
-                log.append({"update": step, **{k: v.item() for k, v in losses.items()}})
+                for k, log in enumerate(logs):
+                    log.append({"update": step, **{key: float(value[k]) for key, value in losses.items()}})
         self._finish()
-        return log
+        return logs
+
+    def seed_agent(self, k: int) -> IPL:
+        agent = IPL(self.config)
+        agent._build(self._dims)
+        for key, module in agent._modules().items():
+            load_seed(module, self._modules()[key], k)
+        agent._to(self.device)
+        agent._finish()
+        return agent
 
     def _finish(self) -> None:
-        for key in ("_data", "_rng", "_optimizers", "_union_tensors", "q_target"):
+        for key in ("_data", "_rngs", "_optimizers", "_union", "q_target"):
             self.__dict__.pop(key, None)
         for module in self._modules().values():
             module.eval()
@@ -303,10 +336,7 @@ class IPL:
     def load(self, path) -> None:
         checkpoint = load_checkpoint(path)
         self.config = config_from(IPLConfig, checkpoint["config"])
-        dims = checkpoint["extra"]
-        self._build(
-            dims["obs_dim"], dims["act_dim"], np.asarray(dims["low"], np.float32), np.asarray(dims["high"], np.float32)
-        )
+        self._build(checkpoint["extra"])
         for key, module in self._modules().items():
             module.load_state_dict(checkpoint["modules"][key])
         self._to(torch.device("cpu"))

@@ -10,6 +10,7 @@ from helpers import toy_agent_data
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.algorithms.bc import BC, BCConfig
 from safeneg_bench.algorithms.dwbc import DWBC, DWBCConfig
+from safeneg_bench.algorithms.ipl import IPL, IPLConfig
 from safeneg_bench.algorithms.safedice import SafeDICE, SafeDICEConfig
 
 SEEDS = [0, 1, 2]
@@ -33,6 +34,7 @@ AGENTS = {
         ),
     ),
     "safedice": (SafeDICE, SafeDICEConfig(hidden=(64, 64), batch_size=64)),
+    "ipl": (IPL, IPLConfig(hidden=(64, 64), batch_size=64, preference_batch_size=8)),
 }
 
 

@@ -11,10 +11,15 @@ The Bradley-Terry model (NOPE eq. 1; IPL, Hejna & Sadigh 2023, eq. 1) on the imp
 of the two segments then gives the preference loss (NOPE eq. 5 with y = 1; IPL eq. 5 with the
 inverse Bellman operator inside). Steps past a trajectory's end are masked out of every sum
 (the valid-step set V_i of NOPE eq. 9).
+
+Batches may hold a leading seed axis (K seeds trained as one stacked model, one batch per seed
+from its own data and rng: :func:`sample_seed_pairs`); the losses then come out per seed.
 """
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,7 +32,7 @@ from safeneg_bench.data.views import AgentData, Segments
 
 @dataclass(frozen=True)
 class SegmentBatch:
-    """A :class:`Segments` batch as torch tensors, shapes [B, H, ...] and [B, H]."""
+    """A :class:`Segments` batch as torch tensors, shapes [(K,) B, H, ...] and [(K,) B, H]."""
 
     observations: torch.Tensor
     actions: torch.Tensor
@@ -45,18 +50,23 @@ class SegmentBatch:
             )
         )
 
+    @classmethod
+    def stack(cls, batches: Sequence[SegmentBatch]) -> SegmentBatch:
+        """K seeds' batches as one, [K, B, H, ...]."""
+        return cls(*(torch.stack([getattr(b, f.name) for b in batches]) for f in dataclasses.fields(cls)))
+
     @property
     def batch_size(self) -> int:
-        return self.mask.shape[0]
+        return self.mask.shape[-2]
 
     @property
     def horizon(self) -> int:
-        return self.mask.shape[1]
+        return self.mask.shape[-1]
 
     def flat(self, key: str) -> torch.Tensor:
-        """[B, H, ...] -> [B*H, ...], so one network pass covers every step of every segment."""
-        value = getattr(self, key)
-        return value.reshape(self.batch_size * self.horizon, *value.shape[2:])
+        """[(K,) B, H, ...] -> [(K,) B*H, ...], so one network pass covers every step of every segment."""
+        value, lead = getattr(self, key), self.mask.shape[:-2]
+        return value.reshape(*lead, self.batch_size * self.horizon, *value.shape[len(lead) + 2 :])
 
 
 @dataclass(frozen=True)
@@ -67,8 +77,9 @@ class PreferencePairs:
     non_preferred: SegmentBatch
 
     def flat(self, key: str) -> torch.Tensor:
-        """Both sides stacked, preferred first: [2*B*H, ...]."""
-        return torch.cat([self.preferred.flat(key), self.non_preferred.flat(key)])
+        """Both sides stacked, preferred first: [(K,) 2*B*H, ...]."""
+        steps_axis = self.preferred.mask.ndim - 2
+        return torch.cat([self.preferred.flat(key), self.non_preferred.flat(key)], dim=steps_axis)
 
     def split(self, values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Undo :meth:`flat` for per-step values [..., 2*B*H] -> two [..., B, H]."""
@@ -87,6 +98,29 @@ def sample_preference_pairs(
     )
 
 
+def sample_seed_pairs(
+    data: Sequence[AgentData], rngs: Sequence[np.random.Generator], batch_size: int, horizon: int, device: torch.device
+) -> PreferencePairs:
+    """:func:`sample_preference_pairs` for each seed from its own data and rng, stacked [K, B, H, ...]."""
+    pairs = [sample_preference_pairs(d, rng, batch_size, horizon, device) for d, rng in zip(data, rngs)]
+    return PreferencePairs(
+        preferred=SegmentBatch.stack([p.preferred for p in pairs]),
+        non_preferred=SegmentBatch.stack([p.non_preferred for p in pairs]),
+    )
+
+
+def sample_seed_segments(
+    data: Sequence[AgentData], rngs: Sequence[np.random.Generator], batch_size: int, horizon: int, device
+) -> SegmentBatch:
+    """B union segments of H steps for each seed from its own data and rng, [K, B, H, ...]."""
+    return SegmentBatch.stack(
+        [
+            SegmentBatch.from_segments(d.union.sample_segments(rng, batch_size, horizon), device)
+            for d, rng in zip(data, rngs)
+        ]
+    )
+
+
 def masked_segment_sum(values: torch.Tensor, mask: torch.Tensor, discount: float = 1.0) -> torch.Tensor:
     """sum_h discount^h * values[..., h] over the valid steps: [..., B, H] -> [..., B].
 
@@ -102,19 +136,22 @@ def bradley_terry_loss(
     preferred_mask: torch.Tensor,
     non_preferred_mask: torch.Tensor,
 ) -> torch.Tensor:
-    """-log P[preferred > non_preferred] under eq. 1, averaged over pairs (and any leading
-    ensemble axis). Rewards are per step, [..., B, H]; with y = 1 the cross-entropy of eq. 5 is
-    -log sigmoid(R(tau_1) - R(tau_2))."""
+    """-log P[preferred > non_preferred] under eq. 1, averaged over the pairs: [..., B, H] -> [...]
+    (leading axes: seeds, an ensemble). Rewards are per step; with y = 1 the cross-entropy of
+    eq. 5 is -log sigmoid(R(tau_1) - R(tau_2))."""
     logits = masked_segment_sum(preferred_rewards, preferred_mask) - masked_segment_sum(
         non_preferred_rewards, non_preferred_mask
     )
-    return F.softplus(-logits).mean()  # softplus(-x) = -log sigmoid(x), stable for large |x|
+    return F.softplus(-logits).mean(-1)  # softplus(-x) = -log sigmoid(x), stable for large |x|
 
 
 def masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Mean over the valid steps only (the mask broadcasts over leading axes)."""
+    """Mean over the valid steps only, per seed: mask [K, ...steps] (its first axis the seed),
+    values [..., K, ...steps] (the mask broadcasts over leading axes, which are averaged) -> [K]."""
+    seed_axis = values.ndim - mask.ndim
     mask = mask.expand_as(values)
-    return (values * mask).sum() / mask.sum().clamp_min(1.0)
+    axes = tuple(a for a in range(values.ndim) if a != seed_axis)
+    return (values * mask).sum(axes) / mask.sum(axes).clamp_min(1.0)
 
 
 @torch.no_grad()
