@@ -81,12 +81,18 @@ from torch import nn
 from safeneg_bench.agents.nn import (
     ActionBounds,
     Normalizer,
+    SeedStack,
+    StackedLinear,
     config_from,
     load_checkpoint,
+    load_seed,
     mlp,
+    normal,
     save_checkpoint,
-    seed_everything,
+    seed_generators,
     training_steps,
+    uniform,
+    weight_product,
 )
 from safeneg_bench.agents.preference import (
     SegmentBatch,
@@ -94,7 +100,8 @@ from safeneg_bench.agents.preference import (
     masked_mean,
     masked_segment_sum,
     polyak_update,
-    sample_preference_pairs,
+    sample_seed_pairs,
+    sample_seed_segments,
 )
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.data.views import AgentData
@@ -133,14 +140,19 @@ class NOPEConfig:
     log_points: int = 25  # entries of the training log fit() returns
 
 
-class VectorField(nn.Module):
-    """v_theta(a_t, s, t): normalized observation, noisy action and time -> velocity."""
+def _seeds(generators: list[torch.Generator] | None) -> int | None:
+    return None if generators is None else len(generators)
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]):
+
+class VectorField(nn.Module):
+    """v_theta(a_t, s, t): normalized observation, noisy action and time -> velocity. This and
+    the networks below are stacked, one per seed, with ``generators`` (inputs [K, N, ...])."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], generators=None):
         super().__init__()
-        self.normalizer = Normalizer(obs_dim)
+        self.normalizer = Normalizer(obs_dim, _seeds(generators))
         # SiLU, not ReLU: a smooth field keeps the ODE and its divergence (eq. 10) well behaved.
-        self.net = mlp(obs_dim + act_dim + 1, act_dim, hidden, activation=nn.SiLU)
+        self.net = mlp(obs_dim + act_dim + 1, act_dim, hidden, activation=nn.SiLU, generators=generators)
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat([self.normalizer(obs), action, t], dim=-1))
@@ -155,10 +167,10 @@ class VectorField(nn.Module):
         obs = self.normalizer(obs)
         first = self.net[0]
         h = first(torch.cat([obs, action, t], dim=-1))
-        dh = tangent @ first.weight[:, obs.shape[-1] : obs.shape[-1] + action.shape[-1]].T  # only a moves
+        dh = weight_product(first, tangent, slice(obs.shape[-1], obs.shape[-1] + action.shape[-1]))  # only a moves
         for layer in self.net[1:]:
-            if isinstance(layer, nn.Linear):
-                h, dh = layer(h), dh @ layer.weight.T
+            if isinstance(layer, (nn.Linear, StackedLinear)):
+                h, dh = layer(h), weight_product(layer, dh)
             else:  # SiLU: d/dh [h sigmoid(h)] = sigmoid(h) (1 + h (1 - sigmoid(h)))
                 sig = torch.sigmoid(h)
                 h, dh = h * sig, dh * sig * (1 + h * (1 - sig))
@@ -166,10 +178,10 @@ class VectorField(nn.Module):
 
 
 class QNetwork(nn.Module):
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]):
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], generators=None):
         super().__init__()
-        self.normalizer = Normalizer(obs_dim)
-        self.net = mlp(obs_dim + act_dim, 1, hidden)
+        self.normalizer = Normalizer(obs_dim, _seeds(generators))
+        self.net = mlp(obs_dim + act_dim, 1, hidden, generators=generators)
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat([self.normalizer(obs), action], dim=-1)).squeeze(-1)
@@ -178,10 +190,10 @@ class QNetwork(nn.Module):
 class ValueNetwork(nn.Module):
     """V(s): the in-sample state value of the advantage weighting."""
 
-    def __init__(self, obs_dim: int, hidden: tuple[int, ...]):
+    def __init__(self, obs_dim: int, hidden: tuple[int, ...], generators=None):
         super().__init__()
-        self.normalizer = Normalizer(obs_dim)
-        self.net = mlp(obs_dim, 1, hidden)
+        self.normalizer = Normalizer(obs_dim, _seeds(generators))
+        self.net = mlp(obs_dim, 1, hidden, generators=generators)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.net(self.normalizer(obs)).squeeze(-1)
@@ -197,24 +209,25 @@ def hutchinson_divergence(
 
 
 def solve_flow(
-    field: VectorField, obs: torch.Tensor, a0: torch.Tensor, steps: int, generator: torch.Generator | None = None
+    field: VectorField, obs: torch.Tensor, a0: torch.Tensor, steps: int, generator=None
 ) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Euler integration of da/dt = field(obs, a, t) from t = 0 to 1.
 
     With a generator, also returns log pi(a_1|s) = log N(a_0; 0, I) - int_0^1 div v dt (eq. 10),
     the divergence estimated with one Gaussian Hutchinson probe per step (eq. 11); without one,
-    returns (a_1, None) and computes no divergence (acting)."""
+    returns (a_1, None) and computes no divergence (acting). A stacked field takes [K, N, ...]
+    inputs and one generator per seed (``nn.normal``)."""
     dt = 1.0 / steps
     x = a0
     log_p = None
     if generator is not None:
         log_p = -0.5 * (a0**2).sum(-1) - 0.5 * a0.shape[-1] * math.log(2 * math.pi)
     for k in range(steps):
-        t = torch.full((x.shape[0], 1), k * dt, device=x.device, dtype=x.dtype)
+        t = torch.full((*x.shape[:-1], 1), k * dt, device=x.device, dtype=x.dtype)
         if generator is None:
             velocity = field(obs, x, t)
         else:
-            probe = torch.randn(x.shape, generator=generator, device=x.device, dtype=x.dtype)
+            probe = normal(x.shape, generator, x.device)
             velocity, divergence = hutchinson_divergence(field, obs, x, t, probe)
             log_p = log_p - dt * divergence
         x = x + dt * velocity
@@ -228,25 +241,26 @@ def cfm_loss(
     mask: torch.Tensor,
     weights: torch.Tensor,
     sigma_min: float,
-    generator: torch.Generator,
+    generator,
 ) -> torch.Tensor:
     """Weighted conditional flow matching on the OT path (eq. 9).
 
-    obs [B, H, obs_dim], actions [B, H, act_dim] (the data a_1), mask [B, H], weights [B] summing
-    to one. Each step gets its own noise a_0 and time t ~ U[0, 1]; the squared error is averaged
-    over the valid steps of its segment, then weighted by its segment's w_i."""
-    a0 = torch.randn(actions.shape, generator=generator, device=actions.device, dtype=actions.dtype)
-    t = torch.rand((*actions.shape[:-1], 1), generator=generator, device=actions.device, dtype=actions.dtype)
+    obs [(K,) B, H, obs_dim], actions [(K,) B, H, act_dim] (the data a_1), mask [(K,) B, H],
+    weights [(K,) B] summing to one (per seed; one generator per seed when stacked). Each step
+    gets its own noise a_0 and time t ~ U[0, 1]; the squared error is averaged over the valid
+    steps of its segment, then weighted by its segment's w_i."""
+    a0 = normal(actions.shape, generator, actions.device)
+    t = uniform((*actions.shape[:-1], 1), generator, actions.device)
     a_t = (1 - (1 - sigma_min) * t) * a0 + t * actions
     target = actions - (1 - sigma_min) * a0  # u_t(a_t | a_1) = d a_t / dt
     error = ((field(obs, a_t, t) - target) ** 2).sum(-1)  # [B, H]
     per_segment = (error * mask).sum(-1) / mask.sum(-1).clamp_min(1.0)
-    return (weights * per_segment).sum()
+    return (weights * per_segment).sum(-1)
 
 
 def energy_weights(q_values: torch.Tensor, mask: torch.Tensor, gamma: float, beta: float) -> torch.Tensor:
     """w = softmax(beta * R) over the batch (eq. 8), R_i = sum_h gamma^h Q(s_ih, a_ih) (eq. 7)."""
-    return torch.softmax(beta * masked_segment_sum(q_values, mask, gamma), dim=0)
+    return torch.softmax(beta * masked_segment_sum(q_values, mask, gamma), dim=-1)
 
 
 def segment_weights(
@@ -259,20 +273,22 @@ def segment_weights(
 ) -> torch.Tensor:
     """softmax(beta * E) over the batch with E_i = sum_h gamma^h values_ih (values: Q for eq. 8,
     Q - V for the advantage weighting), E divided by its batch std when ``standardize``, each
-    weight capped at clip / B (then renormalized) when ``clip`` is given."""
+    weight capped at clip / B (then renormalized) when ``clip`` is given. The batch is the last
+    axis (per seed in a stack)."""
     energies = masked_segment_sum(values, mask, gamma)
     if standardize:
-        energies = energies / energies.std().clamp_min(1e-6)
-    weights = torch.softmax(beta * energies, dim=0)
+        energies = energies / energies.std(-1, keepdim=True).clamp_min(1e-6)
+    weights = torch.softmax(beta * energies, dim=-1)
     if clip is not None:
-        weights = weights.clamp(max=clip / weights.shape[0])
-        weights = weights / weights.sum()
+        weights = weights.clamp(max=clip / weights.shape[-1])
+        weights = weights / weights.sum(-1, keepdim=True)
     return weights
 
 
 def effective_sample_size(weights: torch.Tensor) -> torch.Tensor:
-    """(sum w)^2 / sum w^2: B for uniform weights, 1 when one segment takes all the weight."""
-    return weights.sum() ** 2 / (weights**2).sum()
+    """(sum w)^2 / sum w^2: B for uniform weights, 1 when one segment takes all the weight
+    (over the last axis)."""
+    return weights.sum(-1) ** 2 / (weights**2).sum(-1)
 
 
 def expectile_loss(diff: torch.Tensor, expectile: float) -> torch.Tensor:
@@ -342,7 +358,7 @@ def _in_blocks(function, *rows: torch.Tensor) -> torch.Tensor:
     return torch.cat(out)[:n]
 
 
-class NOPE:
+class NOPE(SeedStack):
     name = "nope"
     citation = (
         "Venula, Kuppurajan, Mahajan, Burnwal, Bhatt, Ravindran, Can Agents Learn Safe Behavior From"
@@ -365,13 +381,18 @@ class NOPE:
         """The critic is needed for the weights, for best-of-K acting, or both."""
         return self.config.weighting != "uniform" or self.config.act_samples > 1
 
-    def _build(self, obs_dim: int, act_dim: int, low: np.ndarray, high: np.ndarray, salt: int = 0) -> None:
+    def _build(self, dims: dict, generators: list[torch.Generator] | None = None) -> None:
+        """The networks for ``dims`` (dimensions, action bounds and the acting noise's salt, the
+        training seed), stacked with ``generators``."""
         cfg = self.config
-        self.field = VectorField(obs_dim, act_dim, tuple(cfg.flow_hidden))
-        self.q = QNetwork(obs_dim, act_dim, tuple(cfg.q_hidden))
-        self.value = ValueNetwork(obs_dim, tuple(cfg.q_hidden))
+        obs_dim, act_dim = dims["obs_dim"], dims["act_dim"]
+        low, high = (np.asarray(dims[key], np.float32) for key in ("low", "high"))
+        self.field = VectorField(obs_dim, act_dim, tuple(cfg.flow_hidden), generators)
+        self.q = QNetwork(obs_dim, act_dim, tuple(cfg.q_hidden), generators)
+        self.value = ValueNetwork(obs_dim, tuple(cfg.q_hidden), generators)
         self.bounds = ActionBounds(low, high)
-        self._dims = dict(obs_dim=obs_dim, act_dim=act_dim, low=low.tolist(), high=high.tolist(), salt=int(salt))
+        salt = int(dims.get("salt", 0))
+        self._dims = dict(obs_dim=obs_dim, act_dim=act_dim, low=low.tolist(), high=high.tolist(), salt=salt)
 
     def _modules(self) -> dict[str, nn.Module]:
         return {"field": self.field, "q": self.q, "value": self.value}
@@ -387,29 +408,25 @@ class NOPE:
 
     # Training ------------------------------------------------------------------------------
 
-    def _prepare(self, data: AgentData, seed: int, total_updates: int, device: str = "cpu") -> None:
-        """Networks, optimizers and samplers for ``total_updates`` updates (fit's set-up)."""
+    def _prepare(self, data: list[AgentData], seeds: list[int], total_updates: int, device: str = "cpu") -> None:
+        """Stacked networks (one per seed), optimizers and samplers for ``total_updates``
+        updates (fit_seeds' set-up)."""
         cfg = self.config
-        seed_everything(seed)
-        self._rng = np.random.default_rng(seed)
+        self._seeds = list(seeds)
+        self._rngs = [np.random.default_rng(seed) for seed in seeds]
         self._data = data
-        union = data.union
-        self._build(
-            union.observations.shape[1],
-            union.actions.shape[1],
-            data.action_space.low,
-            data.action_space.high,
-            salt=seed,
-        )
+        space, union = data[0].action_space, data[0].union
+        dims = dict(obs_dim=union.observations.shape[1], act_dim=union.actions.shape[1], low=space.low, high=space.high)
+        self._build(dims, seed_generators(seeds))
         # Q sees both D_U and D_N, so every net standardizes with statistics of all the data.
-        all_obs = np.concatenate([union.observations, data.non_preferred.observations])
+        all_obs = [np.concatenate([d.union.observations, d.non_preferred.observations]) for d in data]
         for module in self._modules().values():
-            module.normalizer.fit(all_obs)
+            module.normalizer.fit(*all_obs)
         self._to(torch.device(device))
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
-        self._generator = torch.Generator(device=self.device).manual_seed(seed)
-        self._log_rng = np.random.default_rng(seed + 1)
-        self._log_generator = torch.Generator(device=self.device).manual_seed(seed + 1)
+        self._generators = seed_generators(seeds, self.device)
+        self._log_rngs = [np.random.default_rng(seed + 1) for seed in seeds]
+        self._log_generators = seed_generators([seed + 1 for seed in seeds], self.device)
         self._flow_optimizer = torch.optim.Adam(self.field.parameters(), lr=cfg.flow_learning_rate)
         self._q_optimizer = torch.optim.Adam(self.q.parameters(), lr=cfg.q_learning_rate)
         self._value_optimizer = torch.optim.Adam(self.value.parameters(), lr=cfg.q_learning_rate)
@@ -417,15 +434,13 @@ class NOPE:
         self._ess_sum, self._ess_count = 0.0, 0
         self._last: dict[str, torch.Tensor] = {}
 
-    def _soft_target(
-        self, next_obs: torch.Tensor, terminals: torch.Tensor, generator: torch.Generator
-    ) -> dict[str, torch.Tensor]:
+    def _soft_target(self, next_obs: torch.Tensor, terminals: torch.Tensor, generators) -> dict[str, torch.Tensor]:
         """(1 - terminal) * clip(Q_hat(s', a') - alpha log pi(a'|s')), a' ~ pi clamped to the
-        bounds (eqs. 12, 13), and what the diagnostics read off it."""
+        bounds (eqs. 12, 13), and what the diagnostics read off it; [K, N] each."""
         cfg = self.config
         with torch.no_grad():
-            a0 = torch.randn((next_obs.shape[0], self._dims["act_dim"]), generator=generator, device=self.device)
-            next_actions, log_pi = solve_flow(self.field, next_obs, a0, cfg.target_ode_steps, generator)
+            a0 = normal((*next_obs.shape[:-1], self._dims["act_dim"]), generators, self.device)
+            next_actions, log_pi = solve_flow(self.field, next_obs, a0, cfg.target_ode_steps, generators)
             outside = (next_actions.abs() > 1).any(-1).float()
             next_actions = next_actions.clamp(-1.0, 1.0)
             soft = self.q_target(next_obs, next_actions) - cfg.alpha * log_pi  # eq. 12
@@ -437,13 +452,13 @@ class NOPE:
             soft = (1 - terminals) * soft  # absorbing terminal: value 0
         return {"soft": soft, "a_prime_outside": outside, "target_clipped": clipped, "log_pi": log_pi}
 
-    def _q_loss(self, pairs, generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """Bradley-Terry loss on implicit-reward segment sums plus lambda * E[r^2] (eqs. 5, 6, 13)."""
+    def _q_loss(self, pairs, generators=None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Bradley-Terry loss on implicit-reward segment sums plus lambda * E[r^2] (eqs. 5, 6, 13),
+        per seed [K]."""
         cfg = self.config
         obs, next_obs = pairs.flat("observations"), pairs.flat("next_observations")
-        actions = torch.cat([self._normalize_actions(pairs.preferred), self._normalize_actions(pairs.non_preferred)])
-        actions = actions.reshape(-1, actions.shape[-1])
-        target = self._soft_target(next_obs, pairs.flat("terminals"), generator or self._generator)
+        actions = self.bounds.to_unit(pairs.flat("actions"))
+        target = self._soft_target(next_obs, pairs.flat("terminals"), generators or self._generators)
         q = self.q(obs, actions)
         reward = q - cfg.gamma * target["soft"]  # eq. 13
         preferred_r, non_preferred_r = pairs.split(reward)
@@ -461,11 +476,11 @@ class NOPE:
 
     def _weights(self, segments: SegmentBatch, step: int) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Uniform during the warm-up (Fig. 3, line 9) and for flow BC; after it, the softmax of
-        the segment energies (module docstring). Also returns Q at the segments' steps (or None)."""
+        the segment energies (module docstring), [K, B]. Also returns Q at the segments' steps (or None)."""
         cfg = self.config
-        uniform = torch.full((segments.batch_size,), 1.0 / segments.batch_size, device=self.device)
+        uniform_weights = torch.full(segments.mask.shape[:-1], 1.0 / segments.batch_size, device=self.device)
         if step < self._warmup or cfg.weighting == "uniform":
-            return uniform, None
+            return uniform_weights, None
         with torch.no_grad():
             q_values = self.q(segments.observations, self._normalize_actions(segments))
             values = q_values
@@ -478,18 +493,17 @@ class NOPE:
         return self._weights(segments, step)[0]
 
     def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
+        """One optimizer step on the per-seed losses [K] (the seeds share no parameter)."""
         optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        loss.sum().backward()
         optimizer.step()
 
     def _update(self, step: int) -> None:
-        """One iteration of Fig. 3."""
+        """One iteration of Fig. 3, for every seed of the stack."""
         cfg = self.config
-        segments = SegmentBatch.from_segments(
-            self._data.union.sample_segments(self._rng, cfg.flow_batch_size, cfg.horizon), self.device
-        )
+        segments = sample_seed_segments(self._data, self._rngs, cfg.flow_batch_size, cfg.horizon, self.device)
         if step >= self._warmup and self._trains_critic:
-            pairs = sample_preference_pairs(self._data, self._rng, cfg.preference_batch_size, cfg.horizon, self.device)
+            pairs = sample_seed_pairs(self._data, self._rngs, cfg.preference_batch_size, cfg.horizon, self.device)
             q_loss, stats = self._q_loss(pairs)
             self._step(self._q_optimizer, q_loss)
             polyak_update(self.q_target, self.q, cfg.tau)
@@ -510,86 +524,100 @@ class NOPE:
             segments.mask,
             weights,
             cfg.sigma_min,
-            self._generator,
+            self._generators,
         )
         self._step(self._flow_optimizer, flow_loss)
         self._last["flow_loss"] = flow_loss.detach()
         self._last["weights"] = weights
-        self._ess_sum += float(effective_sample_size(weights))
+        self._ess_sum = self._ess_sum + effective_sample_size(weights)
         self._ess_count += 1
 
     @torch.no_grad()
-    def _log_entry(self, step: int) -> dict:
-        """The training log's entry after update ``step`` (0-based), from that update's tensors
-        (and a fresh critic evaluation in the warm-up, where Q is not trained)."""
+    def _log_entries(self, step: int) -> list[dict]:
+        """Each seed's training-log entry after update ``step`` (0-based), from that update's
+        tensors (and a fresh critic evaluation in the warm-up, where Q is not trained)."""
         cfg = self.config
         last = self._last
         weights = last["weights"]
-        entry = {
-            "update": step + 1,
+        columns = {
             "ess": self._ess_sum / max(self._ess_count, 1),
-            "ess_last": float(effective_sample_size(weights)),
-            "weight_max": float(weights.max() * len(weights)),
-            "flow_loss": float(last["flow_loss"]),
+            "ess_last": effective_sample_size(weights),
+            "weight_max": weights.max(-1).values * weights.shape[-1],
+            "flow_loss": last["flow_loss"],
         }
         self._ess_sum, self._ess_count = 0.0, 0
+        entries = [{"update": step + 1} for _ in self._seeds]
         if self._trains_critic:
             if "critic_q" not in last or step < self._warmup:  # the warm-up: Q as it stands, not trained
                 # Own random streams: logging never changes what training draws.
-                pairs = sample_preference_pairs(
-                    self._data, self._log_rng, cfg.preference_batch_size, cfg.horizon, self.device
+                pairs = sample_seed_pairs(
+                    self._data, self._log_rngs, cfg.preference_batch_size, cfg.horizon, self.device
                 )
-                last.update({f"critic_{k}": v for k, v in self._q_loss(pairs, self._log_generator)[1].items()})
-            mask = last["critic_mask"] > 0
-            q, reward = last["critic_q"][mask], last["critic_reward"][mask]
-            entry.update(
-                {
-                    "q_mean": float(q.mean()),
-                    "q_std": float(q.std()),
-                    "implied_reward_mean": float(reward.mean()),
-                    "implied_reward_std": float(reward.std()),
-                    "q_loss": float(last["critic_loss"]),
-                    "preference_loss": float(last["critic_preference_loss"]),
-                    "a_prime_outside": float(last["critic_a_prime_outside"][mask].mean()),
-                    "target_clipped": float(last["critic_target_clipped"][mask].mean()),
-                    "log_pi_mean": float(last["critic_log_pi"][mask].mean()),
-                }
-            )
+                last.update({f"critic_{k}": v for k, v in self._q_loss(pairs, self._log_generators)[1].items()})
+            columns.update(q_loss=last["critic_loss"], preference_loss=last["critic_preference_loss"])
         if "advantage" in last:
-            advantage = last["advantage"][last["segment_mask"] > 0]
-            entry.update({"advantage_std": float(advantage.std()), "value_loss": float(last["value_loss"])})
-        return entry
+            columns["value_loss"] = last["value_loss"]
+        for k, entry in enumerate(entries):
+            entry.update({key: float(value[k]) for key, value in columns.items()})
+            if self._trains_critic:
+                mask = last["critic_mask"][k] > 0
+                q, reward = last["critic_q"][k][mask], last["critic_reward"][k][mask]
+                entry.update(
+                    {
+                        "q_mean": float(q.mean()),
+                        "q_std": float(q.std()),
+                        "implied_reward_mean": float(reward.mean()),
+                        "implied_reward_std": float(reward.std()),
+                        "a_prime_outside": float(last["critic_a_prime_outside"][k][mask].mean()),
+                        "target_clipped": float(last["critic_target_clipped"][k][mask].mean()),
+                        "log_pi_mean": float(last["critic_log_pi"][k][mask].mean()),
+                    }
+                )
+            if "advantage" in last:
+                entry["advantage_std"] = float(last["advantage"][k][last["segment_mask"][k] > 0].std())
+        return entries
 
-    def fit(
+    def fit_seeds(
         self,
-        data: AgentData,
+        data: list[AgentData],
         budget: Budget,
-        seed: int,
+        seeds: list[int],
         *,
         device: str = "cpu",
         progress: bool = False,
         on_checkpoint=None,
-    ) -> list[dict]:
-        self._prepare(data, seed, budget.updates, device)
+    ) -> list[list[dict]]:
+        """Each seed's networks, trained together on its own data (SeedStack)."""
+        self._prepare(data, seeds, budget.updates, device)
         total = budget.updates
         points = set(np.linspace(0, total - 1, min(total, self.config.log_points)).round().astype(int).tolist())
-        log: list[dict] = []
+        logs: list[list[dict]] = [[] for _ in seeds]
         for update in training_steps(budget, f"{self.name} fit", progress, on_checkpoint):
             step = update - 1  # 0-based: the warm-up and the log points count from 0
             self._update(step)
             if step in points:
-                log.append(self._log_entry(step))
+                for log, entry in zip(logs, self._log_entries(step)):
+                    log.append(entry)
         self._finish()
-        return log
+        return logs
+
+    def seed_agent(self, k: int) -> NOPE:
+        agent = type(self)(self.config)
+        agent._build({**self._dims, "salt": self._seeds[k]})
+        for key, module in agent._modules().items():
+            load_seed(module, self._modules()[key], k)
+        agent._to(self.device)
+        agent._finish()
+        return agent
 
     def _finish(self) -> None:
         # Training state goes; what act(), save() and the diagnostics need stays.
         for key in (
             "_data",
-            "_rng",
-            "_generator",
-            "_log_rng",
-            "_log_generator",
+            "_rngs",
+            "_generators",
+            "_log_rngs",
+            "_log_generators",
             "_flow_optimizer",
             "_q_optimizer",
             "_value_optimizer",
@@ -636,14 +664,7 @@ class NOPE:
         config = checkpoint["config"]
         known = {f.name for f in dataclasses.fields(self.config_class)}
         self.config = config_from(self.config_class, {k: v for k, v in config.items() if k in known})
-        dims = checkpoint["extra"]
-        self._build(
-            dims["obs_dim"],
-            dims["act_dim"],
-            np.asarray(dims["low"], np.float32),
-            np.asarray(dims["high"], np.float32),
-            salt=dims.get("salt", 0),
-        )
+        self._build(checkpoint["extra"])
         for key, module in self._modules().items():
             module.load_state_dict(checkpoint["modules"][key])
         self._to(torch.device("cpu"))

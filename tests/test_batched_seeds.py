@@ -11,6 +11,7 @@ from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.algorithms.bc import BC, BCConfig
 from safeneg_bench.algorithms.dwbc import DWBC, DWBCConfig
 from safeneg_bench.algorithms.ipl import IPL, IPLConfig
+from safeneg_bench.algorithms.nope import NOPE, FlowBC, FlowBCConfig, NOPEConfig, NOPEEq8, NOPEEq8Config
 from safeneg_bench.algorithms.safedice import SafeDICE, SafeDICEConfig
 
 SEEDS = [0, 1, 2]
@@ -20,6 +21,9 @@ UPDATES = 300
 LOG_TOLERANCE = dict(rtol=1e-4, atol=1e-5)
 ACTION_TOLERANCE = dict(rtol=0, atol=1e-3)
 
+NOPE_SMALL = dict(
+    flow_hidden=(64, 64), q_hidden=(64, 64), flow_batch_size=16, preference_batch_size=8, warmup_fraction=0.1
+)
 # Small networks and batches: the equivalence does not depend on their size, the test's time does.
 AGENTS = {
     "bc": (BC, BCConfig(hidden=(64, 64), batch_size=64)),
@@ -35,6 +39,9 @@ AGENTS = {
     ),
     "safedice": (SafeDICE, SafeDICEConfig(hidden=(64, 64), batch_size=64)),
     "ipl": (IPL, IPLConfig(hidden=(64, 64), batch_size=64, preference_batch_size=8)),
+    "nope": (NOPE, NOPEConfig(**NOPE_SMALL)),
+    "nope-eq8": (NOPEEq8, NOPEEq8Config(**NOPE_SMALL)),
+    "flow-bc": (FlowBC, FlowBCConfig(**NOPE_SMALL)),
 }
 
 

@@ -12,6 +12,7 @@ from conftest import assert_acts_like_a_policy
 from gymnasium.spaces import Box
 
 from safeneg_bench.agents.diagnostics import auc, segment_energy_auc
+from safeneg_bench.agents.nn import StackedLinear
 from safeneg_bench.agents.preference import SegmentBatch, masked_segment_sum
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.agents.registry import resolve_agent
@@ -137,11 +138,11 @@ def test_energy_weights_are_a_softmax_of_discounted_segment_sums():
 def test_weights_uniform_in_warmup_then_sum_to_one():
     data, _ = toy_preference_data()
     agent = NOPE(NOPEConfig(**SMALL))
-    agent._prepare(data, seed=0, total_updates=1000)
+    agent._prepare([data], [0], total_updates=1000)  # a stack of one seed, as fit trains
     assert agent._warmup == 10  # 1% of the updates (Fig. 3: 1e4 of 1e6)
     rng = np.random.default_rng(0)
-    segments = SegmentBatch.from_segments(data.union.sample_segments(rng, 32, 10), agent.device)
-    torch.testing.assert_close(agent._segment_weights(segments, 9), torch.full((32,), 1 / 32))
+    segments = SegmentBatch.stack([SegmentBatch.from_segments(data.union.sample_segments(rng, 32, 10), agent.device)])
+    torch.testing.assert_close(agent._segment_weights(segments, 9), torch.full((1, 32), 1 / 32))
     for step in range(30):
         agent._update(step)
     weights = agent._segment_weights(segments, 10)
@@ -152,7 +153,7 @@ def test_weights_uniform_in_warmup_then_sum_to_one():
 def test_warmup_does_not_train_q():
     data, _ = toy_preference_data()
     agent = NOPE(NOPEConfig(**SMALL))
-    agent._prepare(data, seed=0, total_updates=1000)
+    agent._prepare([data], [0], total_updates=1000)
     before = [p.clone() for p in agent.q.parameters()]
     for step in range(agent._warmup):
         agent._update(step)
@@ -263,21 +264,21 @@ def test_training_log_contract_and_ess_floor():
 def test_soft_target_clamps_a_prime_and_clips_to_the_bound():
     data, _ = toy_preference_data()
     agent = NOPE(NOPEConfig(**SMALL))
-    agent._prepare(data, seed=0, total_updates=100)
-    next_obs = torch.tensor(data.union.next_observations[:64])
+    agent._prepare([data], [0], total_updates=100)  # stacked networks of one seed: inputs [1, N, ...]
+    next_obs = torch.tensor(data.union.next_observations[None, :64])
     bound = soft_target_bound(agent.config.reward_l2, agent.config.gamma)
     with torch.no_grad():
         agent.field.net[-1].bias.fill_(20.0)  # the ODE ends far outside [-1, 1]
-    out = agent._soft_target(next_obs, torch.zeros(64), torch.Generator().manual_seed(0))
+    out = agent._soft_target(next_obs, torch.zeros(1, 64), [torch.Generator().manual_seed(0)])
     assert out["a_prime_outside"].mean().item() == 1.0
     # Q_hat is evaluated at the clamped a' (the box's corner here), not at the raw ODE end point.
-    corner = agent.q_target(next_obs, torch.ones(64, 1))
+    corner = agent.q_target(next_obs, torch.ones(1, 64, 1))
     torch.testing.assert_close(out["soft"], corner - agent.config.alpha * out["log_pi"])
     with torch.no_grad():
         for layer in agent.q_target.net:
-            if isinstance(layer, torch.nn.Linear):
+            if isinstance(layer, StackedLinear):
                 layer.weight.mul_(30.0)  # Q_hat far beyond the bound
-    out = agent._soft_target(next_obs, torch.zeros(64), torch.Generator().manual_seed(0))
+    out = agent._soft_target(next_obs, torch.zeros(1, 64), [torch.Generator().manual_seed(0)])
     assert out["soft"].abs().max().item() <= bound + 1e-3 and out["target_clipped"].mean().item() > 0
 
 
@@ -334,12 +335,13 @@ def test_variants_are_registered_with_their_own_defaults():
 def test_flow_bc_trains_no_critic(tmp_path):
     data, _ = toy_preference_data()
     agent = FlowBC(FlowBCConfig(**SMALL))
-    agent._prepare(data, seed=0, total_updates=100)
+    agent._prepare([data], [0], total_updates=100)
     before = [p.clone() for p in agent.q.parameters()]
     for step in range(20):
         agent._update(step)
     assert all(torch.equal(a, b) for a, b in zip(before, agent.q.parameters()))
     agent._finish()
+    agent = agent.seed_agent(0)
     agent.save(tmp_path / "flow_bc.pt")
     loaded = FlowBC()
     loaded.load(tmp_path / "flow_bc.pt")

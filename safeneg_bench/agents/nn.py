@@ -37,8 +37,8 @@ def seed_generators(seeds: Sequence[int], device: str | torch.device = "cpu") ->
 
 
 class StackedLinear(nn.Module):
-    """K independent ``nn.Linear(in_features, out_features)``, one per seed: x [K, B, in] ->
-    [K, B, out]. Seed k's slice (weight [k]: [out, in], bias [k]: [1, out]) is initialised exactly
+    """K independent ``nn.Linear(in_features, out_features)``, one per seed: x [K, ..., in] ->
+    [K, ..., out]. Seed k's slice (weight [k]: [out, in], bias [k]: [1, out]) is initialised exactly
     as ``nn.Linear`` initialises itself, drawn from ``generators[k]``."""
 
     def __init__(self, in_features: int, out_features: int, generators: Sequence[torch.Generator], bias: bool = True):
@@ -56,9 +56,10 @@ class StackedLinear(nn.Module):
         self.bias = nn.Parameter(torch.stack(biases)) if bias else None
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if self.bias is None:
-            return torch.bmm(x, self.weight.transpose(1, 2))
-        return torch.baddbmm(self.bias, x, self.weight.transpose(1, 2))
+        rows = x.reshape(x.shape[0], -1, x.shape[-1])  # [K, N, in]: one batched matrix product
+        weight = self.weight.transpose(1, 2)
+        out = torch.bmm(rows, weight) if self.bias is None else torch.baddbmm(self.bias, rows, weight)
+        return out.reshape(*x.shape[:-1], self.out_features)
 
 
 def linear(
@@ -72,10 +73,11 @@ def linear(
 
 
 def weight_product(layer: nn.Module, x: torch.Tensor, columns: slice = slice(None)) -> torch.Tensor:
-    """x @ W[:, columns].T without the bias, for an ``nn.Linear`` ([B, in]) or a
-    :class:`StackedLinear` ([K, B, in]): the layer's Jacobian applied to a tangent."""
+    """x @ W[:, columns].T without the bias, for an ``nn.Linear`` ([..., in]) or a
+    :class:`StackedLinear` ([K, ..., in]): the layer's Jacobian applied to a tangent."""
     if isinstance(layer, StackedLinear):
-        return torch.bmm(x, layer.weight[:, :, columns].transpose(1, 2))
+        rows = x.reshape(x.shape[0], -1, x.shape[-1])
+        return torch.bmm(rows, layer.weight[:, :, columns].transpose(1, 2)).reshape(*x.shape[:-1], -1)
     return x @ layer.weight[:, columns].T
 
 
@@ -116,11 +118,12 @@ def load_seed(single: nn.Module, stacked: nn.Module, k: int) -> nn.Module:
 
 class Normalizer(nn.Module):
     """Standardizes observations with statistics of the training data (saved with the agent).
-    With ``seeds = K`` it holds K sets of statistics, [K, 1, dim], for inputs [K, B, dim]."""
+    With ``seeds = K`` it holds K sets of statistics, [K, dim], for inputs [K, ..., dim]."""
 
     def __init__(self, dim: int, seeds: int | None = None):
         super().__init__()
-        shape = (dim,) if seeds is None else (seeds, 1, dim)
+        self.stacked = seeds is not None
+        shape = (seeds, dim) if self.stacked else (dim,)
         self.register_buffer("mean", torch.zeros(shape))
         self.register_buffer("std", torch.ones(shape))
 
@@ -133,6 +136,9 @@ class Normalizer(nn.Module):
         return self
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.stacked:  # seed k's statistics for seed k's rows
+            shape = (x.shape[0], *(1,) * (x.ndim - 2), x.shape[-1])
+            return (x - self.mean.view(shape)) / self.std.view(shape)
         return (x - self.mean) / self.std
 
 
@@ -251,3 +257,18 @@ class SeedStack:
         )
         self.__dict__.update(self.seed_agent(0).__dict__)
         return log
+
+
+def normal(shape: Sequence[int], generator, device: torch.device | str = "cpu") -> torch.Tensor:
+    """Standard normal draws of ``shape`` from one generator, or, given a list of them (a seed
+    stack), [K, *shape[1:]] with seed k's draws from ``generator[k]``, as it would draw them alone."""
+    if isinstance(generator, torch.Generator):
+        return torch.randn(tuple(shape), generator=generator, device=device)
+    return torch.stack([torch.randn(tuple(shape[1:]), generator=g, device=device) for g in generator])
+
+
+def uniform(shape: Sequence[int], generator, device: torch.device | str = "cpu") -> torch.Tensor:
+    """U[0, 1) draws, as :func:`normal` draws normals."""
+    if isinstance(generator, torch.Generator):
+        return torch.rand(tuple(shape), generator=generator, device=device)
+    return torch.stack([torch.rand(tuple(shape[1:]), generator=g, device=device) for g in generator])
