@@ -167,10 +167,12 @@ def test_ctrl_c_keeps_finished_jobs_and_exits_at_once(tmp_path):
     ]
     sweep = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.time() + 300
-    while len(list(out.glob("bc-union/**/seed*.json"))) < 2 and time.time() < deadline:
+    # The references (two seeds, trained together) and the bc-union jobs (likewise) finish; then
+    # the hanging jobs hold both workers.
+    while len(list(out.rglob("seed*.json"))) < 4 and time.time() < deadline:
         time.sleep(0.2)
     finished = {p: p.stat().st_mtime_ns for p in out.rglob("seed*.json")}
-    assert len(finished) >= 3  # both references and at least one bc-union job; the hanging jobs hold the workers
+    assert len(finished) == 4
     started = time.time()
     os.killpg(sweep.pid, signal.SIGINT)
     try:

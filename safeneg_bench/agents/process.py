@@ -71,15 +71,29 @@ def _actions(value) -> np.ndarray:
     return actions
 
 
-def _checkpoint(conn, agent, update: int) -> None:
+def _checkpoint(conn, seed_agent, update: int) -> None:
     """Inside fit: tell the harness that ``update`` updates are done and answer its ``act``
-    calls until it says to go on."""
+    calls (each naming a seed of the stack; ``seed_agent(k)`` is that seed as it stands) until
+    it says to go on."""
     conn.send(("checkpoint", int(update)))
+    agents = {}
     while True:
         command, *args = conn.recv()
         if command == "resume":
             return
-        conn.send(("ok", _actions(agent.act(*args))))
+        observations, k = args
+        if k not in agents:
+            agents[k] = seed_agent(k)
+        conn.send(("ok", _actions(agents[k].act(observations))))
+
+
+def _train_logs(logs, seeds: int, where: str) -> list[tuple[dict, ...]]:
+    """fit_seeds' logs: one per seed, each checked as fit's is."""
+    from safeneg_bench.agents.protocol import train_log_from
+
+    if not isinstance(logs, (list, tuple)) or len(logs) != seeds:
+        raise TypeError(f"fit_seeds returned {type(logs).__name__}, expected a list of {seeds} training logs")
+    return [train_log_from(log, where) for log in logs]
 
 
 def _serve(conn, target: str, overrides: dict, pairs: tuple) -> None:
@@ -92,6 +106,7 @@ def _serve(conn, target: str, overrides: dict, pairs: tuple) -> None:
     torch.set_num_threads(1)
     watch_parent()
     agent = None
+    trained = []  # what act and save use, by seed index: [agent], or each seed of a stacked fit
     while True:
         try:
             command, *args = conn.recv()
@@ -103,6 +118,7 @@ def _serve(conn, target: str, overrides: dict, pairs: tuple) -> None:
                 if pairs:  # --set KEY=VALUE, parsed by the config's own field types
                     overrides = parse_overrides(agent_class.config_class, list(pairs), target)
                 agent = agent_class(make_config(agent_class.config_class, overrides)) if overrides else agent_class()
+                trained = [agent]
                 reply = plain(
                     {
                         "name": getattr(agent_class, "name", None),
@@ -111,24 +127,35 @@ def _serve(conn, target: str, overrides: dict, pairs: tuple) -> None:
                         ],
                         "citation": getattr(agent_class, "citation", ""),
                         "has_config_class": dataclasses.is_dataclass(getattr(agent_class, "config_class", None)),
+                        "fit_seeds": all(callable(getattr(agent_class, m, None)) for m in ("fit_seeds", "seed_agent")),
                         "updates_per_profile": dict(getattr(agent_class, "updates_per_profile", {}) or {}),
                         "config": config if dataclasses.is_dataclass(config := getattr(agent, "config", None)) else {},
                         "overrides": overrides,
                     }
                 )
-            elif command == "act":
-                reply = _actions(agent.act(*args))
+            elif command == "act":  # (observations, seed index)
+                reply = _actions(trained[args[1]].act(args[0]))
+            elif command == "save":  # (path, seed index)
+                trained[args[1]].save(args[0])
+                reply = None
             elif command == "fit":
-                options = args[-1]
+                trained, options = [agent], args[-1]  # the agent itself is "seed 0" at checkpoints
                 if "on_checkpoint" in inspect.signature(agent.fit).parameters:
-                    options = {**options, "on_checkpoint": functools.partial(_checkpoint, conn, agent)}
+                    options = {**options, "on_checkpoint": functools.partial(_checkpoint, conn, trained.__getitem__)}
                 reply = train_log_from(agent.fit(*args[:-1], **options), f"agent {target}")
+            elif command == "fit_seeds":
+                data, budget, seeds, options = args
+                options = {**options, "on_checkpoint": functools.partial(_checkpoint, conn, agent.seed_agent)}
+                reply = _train_logs(agent.fit_seeds(data, budget, seeds, **options), len(seeds), f"agent {target}")
+                trained = [agent.seed_agent(k) for k in range(len(seeds))]
+            elif command == "load":
+                agent.load(*args)
+                trained, reply = [agent], None
             elif command == "stop":
                 conn.send(("ok", None))
                 return
-            else:  # save, load
-                getattr(agent, command)(*args)
-                reply = None
+            else:
+                raise ValueError(f"unknown command {command!r}")
             conn.send(("ok", reply))
         except (Exception, SystemExit) as err:  # the agent's failure, sent to the harness as one line
             conn.send(("error", _one_line(err), traceback.format_exc(limit=8)))
@@ -136,8 +163,10 @@ def _serve(conn, target: str, overrides: dict, pairs: tuple) -> None:
 
 class AgentProcess:
     """A live agent in its own process. ``info`` holds its class's name, citation,
-    updates_per_profile, the protocol methods it lacks, its overrides (``pairs``, ``--set``'s
-    ``KEY=VALUE`` strings, are parsed there by the config's field types) and its config."""
+    updates_per_profile, the protocol methods it lacks, whether it trains seed stacks
+    (``fit_seeds``), its overrides (``pairs``, ``--set``'s ``KEY=VALUE`` strings, are parsed
+    there by the config's field types) and its config. After :meth:`fit_seeds`, ``act`` and
+    ``save`` take the index of a seed in the stack; after ``fit`` or ``load`` the index is 0."""
 
     def __init__(self, target: str, overrides: dict | None = None, pairs: tuple[str, ...] = ()):
         context = multiprocessing.get_context("spawn")
@@ -185,14 +214,28 @@ class AgentProcess:
             on_checkpoint=on_checkpoint or (lambda update: None),
         )
 
-    def save(self, path) -> None:
-        self._call("save", str(path))
+    def fit_seeds(
+        self, data: list, budget, seeds: list[int], *, device: str = "cpu", progress: bool = False, on_checkpoint=None
+    ) -> list:
+        """One training log per seed, trained as one stacked model (``info["fit_seeds"]``);
+        ``on_checkpoint(update)`` may call :meth:`act` with any seed's index."""
+        return self._call(
+            "fit_seeds",
+            list(data),
+            budget,
+            [int(s) for s in seeds],
+            {"device": device, "progress": progress},
+            on_checkpoint=on_checkpoint or (lambda update: None),
+        )
+
+    def save(self, path, seed_index: int = 0) -> None:
+        self._call("save", str(path), seed_index)
 
     def load(self, path) -> None:
         self._call("load", str(path))
 
-    def act(self, observations: np.ndarray) -> np.ndarray:
-        return self._call("act", observations)
+    def act(self, observations: np.ndarray, seed_index: int = 0) -> np.ndarray:
+        return self._call("act", observations, seed_index)
 
     def close(self) -> None:
         if self._process.is_alive():

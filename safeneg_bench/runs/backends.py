@@ -1,7 +1,8 @@
 """Where a sweep's jobs run: each in a fresh local process, or as a Ray core task.
 
-A job process (one torch thread) trains, evaluates and writes its own result; the sweep only
-starts processes and collects what they left. A job whose process exits without a result,
+A job process (one torch thread) trains, evaluates and writes its own results (one job's, or
+those of the seeds of one job that train together: ``runner.run_jobs``); the sweep only starts
+processes and collects what they left. A job whose process exits without a result,
 crashes or runs past ``job_timeout`` seconds gets a failed result that says so, and the sweep
 goes on. Ctrl-C stops the running jobs at once (finished results are on disk already), and a job
 process ends itself when its sweep dies.
@@ -13,26 +14,27 @@ import multiprocessing
 import os
 import signal
 import time
+from collections.abc import Iterator
 from multiprocessing.connection import wait
 
 from safeneg_bench.agents.process import watch_parent
 from safeneg_bench.runs.results import Result, ResultError, read_result, write_result
-from safeneg_bench.runs.runner import Job, RunSettings, blank_result, job_path, run_job
+from safeneg_bench.runs.runner import Job, RunSettings, blank_result, job_path, run_jobs
 
 
-def _job_process(job: Job, settings: RunSettings) -> None:
+def _job_process(jobs: list[Job], settings: RunSettings) -> None:
     # One thread for whatever computes here; the job process itself never imports torch (its
     # agent runs in a process of its own), which saves its start-up.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     watch_parent()
-    run_job(job, settings)
+    run_jobs(jobs, settings)  # the seeds of one job, trained together where the agent can
 
 
-def _local_job_process(job: Job, settings: RunSettings) -> None:
+def _local_job_process(jobs: list[Job], settings: RunSettings) -> None:
     # A process group of its own (with its agent's process): the sweep stops a job by killing
     # its group, so nothing of it outlives the sweep whatever moment a Ctrl-C caught it in.
     os.setpgrp()
-    _job_process(job, settings)
+    _job_process(jobs, settings)
 
 
 def _stop(process) -> None:
@@ -46,40 +48,45 @@ def _stop(process) -> None:
     process.join()
 
 
-def _ended(job: Job, settings: RunSettings, why: str | None) -> Result:
-    """The result a job process left, or a failed one saying why there is none."""
-    path = job_path(job, settings)
-    if why is None:
-        try:
-            return read_result(path)
-        except ResultError as err:
-            why = f"its process wrote no readable result ({err})"
-    result = blank_result(job, settings, status="failed", reason=why)
-    write_result(path, result)
-    return result
+def _ended(jobs: list[Job], settings: RunSettings, why: str | None) -> Iterator[tuple[Job, Result]]:
+    """(job, result) for each job of a job process: the result it left, or a failed one saying
+    why there is none."""
+    for job in jobs:
+        path, reason = job_path(job, settings), why
+        if reason is None:
+            try:
+                yield job, read_result(path)
+                continue
+            except ResultError as err:
+                reason = f"its process wrote no readable result ({err})"
+        result = blank_result(job, settings, status="failed", reason=reason)
+        write_result(path, result)
+        yield job, result
 
 
-def run_local(jobs: list[Job], settings: RunSettings, workers: int, job_timeout: float | None):
+def run_local(groups: list[list[Job]], settings: RunSettings, workers: int, job_timeout: float | None):
+    """One process per group of jobs (the seeds of one job, or one job); yields (job, result)."""
     context = multiprocessing.get_context("spawn")  # torch and fork do not mix well
-    queue, running = list(jobs), {}
+    queue, running = list(groups), {}
     try:
         while queue or running:
             while queue and len(running) < workers:
-                job = queue.pop(0)
-                job_path(job, settings).unlink(missing_ok=True)  # a failed result being retried
-                process = context.Process(target=_local_job_process, args=(job, settings))
+                group = queue.pop(0)
+                for job in group:
+                    job_path(job, settings).unlink(missing_ok=True)  # a failed result being retried
+                process = context.Process(target=_local_job_process, args=(group, settings))
                 process.start()
-                running[process.sentinel] = (process, job, time.monotonic())
+                running[process.sentinel] = (process, group, time.monotonic())
             for sentinel in wait(list(running), timeout=1.0):
-                process, job, _ = running.pop(sentinel)
+                process, group, _ = running.pop(sentinel)
                 process.join()
                 code = process.exitcode
-                yield job, _ended(job, settings, None if code == 0 else f"its process exited with code {code}")
-            for sentinel, (process, job, started) in list(running.items()):
+                yield from _ended(group, settings, None if code == 0 else f"its process exited with code {code}")
+            for sentinel, (process, group, started) in list(running.items()):
                 if job_timeout and time.monotonic() - started > job_timeout:
                     _stop(process)
                     del running[sentinel]
-                    yield job, _ended(job, settings, f"timed out after {job_timeout:g} s (--job-timeout)")
+                    yield from _ended(group, settings, f"timed out after {job_timeout:g} s (--job-timeout)")
     finally:
         # Ctrl-C or an error: stop what still runs, a process that Ctrl-C caught in the middle of
         # its start included (it is not in ``running`` yet, and exiting would wait for it).
@@ -87,18 +94,18 @@ def run_local(jobs: list[Job], settings: RunSettings, workers: int, job_timeout:
             _stop(process)
 
 
-def run_ray(jobs: list[Job], settings: RunSettings, address: str | None):
+def run_ray(groups: list[list[Job]], settings: RunSettings, address: str | None):
     import ray
 
     if not ray.is_initialized():
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
     remote = ray.remote(num_cpus=1)(_job_process)
-    pending = {remote.remote(job, settings): job for job in jobs}
+    pending = {remote.remote(group, settings): group for group in groups}
     while pending:
         done, _ = ray.wait(list(pending), num_returns=1)
-        job = pending.pop(done[0])
+        group = pending.pop(done[0])
         try:
             ray.get(done[0])
-            yield job, _ended(job, settings, None)
+            yield from _ended(group, settings, None)
         except ray.exceptions.RayError as err:
-            yield job, _ended(job, settings, f"its Ray task failed ({type(err).__name__})")
+            yield from _ended(group, settings, f"its Ray task failed ({type(err).__name__})")

@@ -10,6 +10,7 @@ failed ones; a file there that cannot be read is moved aside, never overwritten.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -20,6 +21,7 @@ from safeneg_bench.agents.registry import REFERENCE_AGENT, resolve_agent
 from safeneg_bench.data import SplitConfig, for_agent, make_split
 from safeneg_bench.data.sources import DataConfig
 from safeneg_bench.data.views import for_reference
+from safeneg_bench.errors import InputError
 from safeneg_bench.evaluation.rollout import evaluate
 from safeneg_bench.evaluation.traces import evaluate_and_trace
 from safeneg_bench.profiles import budget_from, get_profile
@@ -128,47 +130,71 @@ def _one_line(err: BaseException) -> str:
 
 def run_job(job: Job, settings: RunSettings) -> Result:
     """Train and evaluate one job and write its result (status ok or failed)."""
-    result = blank_result(job, settings, device=settings.device, provenance=provenance())
+    return run_jobs([job], settings)[0]
+
+
+def run_jobs(jobs: list[Job], settings: RunSettings) -> list[Result]:
+    """Train and evaluate jobs that differ in their seed only, as one stacked model when the
+    agent trains seed stacks (``fit_seeds``), and write each seed's result where its own job
+    would. If the agent fails, every seed fails with the reason."""
+    results = [blank_result(job, settings, device=settings.device, provenance=provenance()) for job in jobs]
     try:
-        result = _train_and_evaluate(job, result, settings)
+        results = _train_and_evaluate(jobs, results, settings)
     except (Exception, SystemExit) as err:  # one agent's failure, or exit, must not stop the sweep
-        result = dataclasses.replace(
-            result, status="failed", reason=_one_line(err), traceback=traceback.format_exc(limit=8)
-        )
-    write_result(job_path(job, settings), result)
-    return result
+        failure = dict(status="failed", reason=_one_line(err), traceback=traceback.format_exc(limit=8))
+        results = [dataclasses.replace(result, **failure) for result in results]
+    for job, result in zip(jobs, results):
+        write_result(job_path(job, settings), result)
+    return results
 
 
-def _train_and_evaluate(job: Job, result: Result, settings: RunSettings) -> Result:
-    task = get_task(job.task)
+def _train_and_evaluate(jobs: list[Job], results: list[Result], settings: RunSettings) -> list[Result]:
+    first, seeds = jobs[0], [job.seed for job in jobs]
+    if any(dataclasses.replace(job, seed=first.seed) != first for job in jobs):
+        raise InputError("jobs trained together must differ in their seed only")
+    task = get_task(first.task)
     pool = settings.data.pool(task.name, settings.progress)
-    split = make_split(pool, job.split, job.seed)
-    data = for_reference(pool, split) if job.agent == REFERENCE_AGENT else for_agent(pool, split)
-    with AgentProcess(resolve_agent(job.agent).target, result.overrides) as agent:
+    splits = [make_split(pool, job.split, job.seed) for job in jobs]  # each seed draws its own split
+    view = for_reference if first.agent == REFERENCE_AGENT else for_agent
+    with AgentProcess(resolve_agent(first.agent).target, results[0].overrides) as agent:
         info = agent.info
-        budget = budget_from(info["updates_per_profile"], settings.profile, result.label)
-        dataset = Dataset.of(pool, split, task, settings.data.key(task.name), settings.data.file)
-        result = dataclasses.replace(
-            result, agent_citation=str(info["citation"]), updates=budget.updates, config=info["config"], dataset=dataset
-        )
-        curve, base_seed = [], 10_000 * (job.seed + 1)  # the same evaluation seeds for every agent: paired
+        stacked = bool(info.get("fit_seeds"))
+        if len(jobs) > 1 and not stacked:
+            raise InputError(f"agent {first.agent} has no fit_seeds: it trains one seed per job")
+        budget = budget_from(info["updates_per_profile"], settings.profile, results[0].label)
         n = get_profile(settings.profile).curve_episodes
+        base_seeds = [10_000 * (seed + 1) for seed in seeds]  # the same evaluation seeds for every agent: paired
+        acts = [functools.partial(agent.act, seed_index=k) for k in range(len(jobs))]
+        curves: list[list[dict]] = [[] for _ in jobs]
 
-        def checkpoint_point(update: int) -> None:  # the learning curve's intermediate points
-            curve.append(curve_point(update, evaluate(agent.act, task, n, base_seed=base_seed)))
+        def checkpoint_point(update: int) -> None:  # the learning curves' intermediate points
+            for curve, act, base_seed in zip(curves, acts, base_seeds):
+                curve.append(curve_point(update, evaluate(act, task, n, base_seed=base_seed)))
 
+        data = [view(pool, split) for split in splits]
+        options = dict(device=settings.device, progress=settings.progress, on_checkpoint=checkpoint_point)
         started = time.perf_counter()
-        train_log = agent.fit(data, budget, job.seed, device=settings.device, progress=settings.progress,
-                              on_checkpoint=checkpoint_point)  # fmt: skip
-        fit_seconds = time.perf_counter() - started
-        checkpoint = job_path(job, settings).with_suffix(".pt")
-        checkpoint.parent.mkdir(parents=True, exist_ok=True)
-        agent.save(checkpoint)
-        # the first evaluation episodes are then traced for pictures (not timed; evaluation.traces)
-        episodes, traces, seconds = evaluate_and_trace(
-            agent.act, task, settings.num_episodes, base_seed, checkpoint, progress=settings.progress
+        logs = (
+            agent.fit_seeds(data, budget, seeds, **options)
+            if stacked
+            else [agent.fit(data[0], budget, seeds[0], **options)]
         )
-        curve.append(curve_point(budget.updates, episodes))
-    return dataclasses.replace(result, episodes=tuple(episodes), train_log=tuple(train_log), curve=tuple(curve),
-                               checkpoint=checkpoint.name, traces=traces,
-                               wall_time_s={"fit": fit_seconds, "evaluate": seconds})  # fmt: skip
+        fit_seconds = (time.perf_counter() - started) / len(jobs)  # each seed's share of the stack's time
+        done = []
+        for k, (job, result) in enumerate(zip(jobs, results)):
+            checkpoint = job_path(job, settings).with_suffix(".pt")
+            checkpoint.parent.mkdir(parents=True, exist_ok=True)
+            agent.save(checkpoint, seed_index=k)
+            # the first evaluation episodes are then traced for pictures (not timed; evaluation.traces)
+            episodes, traces, seconds = evaluate_and_trace(
+                acts[k], task, settings.num_episodes, base_seeds[k], checkpoint, progress=settings.progress
+            )
+            curves[k].append(curve_point(budget.updates, episodes))
+            dataset = Dataset.of(pool, splits[k], task, settings.data.key(task.name), settings.data.file)
+            stack = {"trained_with_seeds": seeds} if stacked else {}  # one stacked model held these seeds
+            done.append(dataclasses.replace(
+                result, agent_citation=str(info["citation"]), updates=budget.updates, config=info["config"],
+                dataset=dataset, episodes=tuple(episodes), train_log=tuple(logs[k]), curve=tuple(curves[k]),
+                checkpoint=checkpoint.name, traces=traces, wall_time_s={"fit": fit_seconds, "evaluate": seconds},
+                provenance={**result.provenance, **stack}))  # fmt: skip
+    return done

@@ -2,7 +2,9 @@
 
 The grid is the jobs asked for plus the BC-Pref references they are normalized by (one per
 task, pool, D_P and seed; references start first because they are short). Each job runs in a
-process of its own (:mod:`safeneg_bench.runs.backends`).
+process of its own (:mod:`safeneg_bench.runs.backends`), except that the pending seeds of one
+job (same agent, task, split and overrides) share one process and train as one stacked model
+when the agent can (``fit_seeds``); each seed still gets its own claim, result and checkpoint.
 
 Resumable: a result file appears only once its job has finished (atomic rename), so a sweep
 killed at any moment and run again does exactly the missing jobs. A job is claimed (a hidden
@@ -12,13 +14,15 @@ never run it twice; a claim whose sweep has died is taken over.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from safeneg_bench.agents.registry import REFERENCE_AGENT
-from safeneg_bench.errors import InputError
+from safeneg_bench.agents.process import AgentError, describe_agent
+from safeneg_bench.agents.registry import REFERENCE_AGENT, resolve_agent
+from safeneg_bench.errors import BenchError, InputError
 from safeneg_bench.runs.backends import run_local, run_ray
 from safeneg_bench.runs.results import read_result
 from safeneg_bench.runs.runner import Job, RunSettings, check_data, describe, job_path, needs_run
@@ -41,6 +45,23 @@ def plan(jobs: list[Job], settings: RunSettings) -> list[Job]:
     for job in [j.reference() for j in jobs] + list(jobs):
         by_path.setdefault(job_path(job, settings), job)
     return sorted(by_path.values(), key=lambda j: j.agent != REFERENCE_AGENT)  # stable
+
+
+def _trains_seed_stacks(agent: str) -> bool:
+    try:
+        return bool(describe_agent(resolve_agent(agent).target).get("fit_seeds"))
+    except (AgentError, BenchError):  # it fails when it runs, with the reason
+        return False
+
+
+def stacks(jobs: list[Job]) -> list[list[Job]]:
+    """The jobs in groups that train together: the seeds of one job where its agent trains seed
+    stacks, else one job each. The order of first appearance is kept (references first)."""
+    groups: dict[Job, list[Job]] = {}
+    for job in jobs:
+        key = dataclasses.replace(job, seed=0) if _trains_seed_stacks(job.agent) else job
+        groups.setdefault(key, []).append(job)
+    return list(groups.values())
 
 
 def _claim(job: Job, settings: RunSettings) -> Path | None:
@@ -88,7 +109,12 @@ def run_sweep(
         todo.append(job)
         claims.append(claim)
     try:
-        run = run_ray(todo, settings, address) if backend == "ray" else run_local(todo, settings, workers, job_timeout)
+        groups = stacks(todo)
+        run = (
+            run_ray(groups, settings, address)
+            if backend == "ray"
+            else run_local(groups, settings, workers, job_timeout)
+        )
         with closing(run):  # a Ctrl-C here stops the running jobs now, not when the generator is collected
             for job, result in run:
                 log(describe(job, result, settings))
