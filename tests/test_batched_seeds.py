@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import TINY_SPLIT
 
 from helpers import toy_agent_data
 from safeneg_bench.agents.protocol import Budget
@@ -13,7 +14,14 @@ from safeneg_bench.algorithms.dwbc import DWBC, DWBCConfig
 from safeneg_bench.algorithms.ipl import IPL, IPLConfig
 from safeneg_bench.algorithms.nope import NOPE, FlowBC, FlowBCConfig, NOPEConfig, NOPEEq8, NOPEEq8Config
 from safeneg_bench.algorithms.safedice import SafeDICE, SafeDICEConfig
+from safeneg_bench.errors import InputError
+from safeneg_bench.evaluation.rollout import evaluate
+from safeneg_bench.runs.results import read_result
+from safeneg_bench.runs.runner import DataConfig, Job, RunSettings, _train_and_evaluate, job_path, run_job, run_jobs
+from safeneg_bench.runs.sweep import run_sweep
+from safeneg_bench.tasks import get_task
 
+TINY_DATA = DataConfig("contrast", 30, 0)
 SEEDS = [0, 1, 2]
 UPDATES = 300
 # Rounding differs between one seed's and a stack's matrix products, and a few hundred updates
@@ -91,3 +99,34 @@ def test_stacked_seeds_train_and_act_as_separate_runs(name, seed_data, tmp_path)
         loaded.load(tmp_path / f"seed{k}.pt")
         np.testing.assert_array_equal(loaded.act(obs), actions)
     assert not np.allclose(stacked.seed_agent(0).act(obs), stacked.seed_agent(1).act(obs))  # seeds differ
+
+
+def test_a_sweep_trains_the_seeds_of_a_job_together_and_files_each_as_its_own(tmp_path):
+    settings = RunSettings(tmp_path / "stacked", "smoke", data=TINY_DATA)
+    jobs = [Job("bc-union", "point-circle2", seed, TINY_SPLIT) for seed in (0, 1)]
+    outcome = run_sweep(jobs, settings, workers=2, log=lambda line: None)
+    assert len(outcome.ok) == 2 and len(outcome.references) == 2 and not outcome.failed
+    task = get_task("point-circle2")
+    for job in jobs + [job.reference() for job in jobs]:
+        result = read_result(job_path(job, settings))
+        assert result.seed == job.seed and result.provenance["trained_with_seeds"] == [0, 1]
+        # Seed k's checkpoint, loaded by a plain agent, plays seed k's evaluation episodes again.
+        agent = BC()
+        agent.load(job_path(job, settings).with_suffix(".pt"))
+        replay = evaluate(agent.act, task, len(result.episodes), base_seed=10_000 * (job.seed + 1))
+        assert [(e.ret, e.cost) for e in replay] == [(e.ret, e.cost) for e in result.episodes]
+    # The same job alone (a stack of one) logs the same training within floating-point tolerance.
+    alone = run_job(jobs[1], RunSettings(tmp_path / "alone", "smoke", data=TINY_DATA))
+    assert alone.provenance["trained_with_seeds"] == [1]
+    assert_logs_close(list(read_result(job_path(jobs[1], settings)).train_log), list(alone.train_log))
+
+
+def test_a_failing_stack_fails_every_seed_with_the_reason(tmp_path):
+    settings = RunSettings(tmp_path, "smoke", data=TINY_DATA)
+    jobs = [Job("bc-union", "point-circle2", seed, TINY_SPLIT, (("learning_rate", -1.0),)) for seed in (0, 1)]
+    results = run_jobs(jobs, settings)
+    assert [r.status for r in results] == ["failed", "failed"]
+    assert all("Invalid learning rate" in r.reason for r in results)
+    assert [read_result(job_path(job, settings)).status for job in jobs] == ["failed", "failed"]
+    with pytest.raises(InputError, match="differ in their seed only"):
+        _train_and_evaluate([jobs[0], Job("bc-union", "point-circle2", 1)], [], settings)
