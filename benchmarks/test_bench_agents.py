@@ -91,7 +91,7 @@ def compare(benchmark, agent_update, baseline_update) -> dict:
 @pytest.mark.parametrize("phase", ["joint", "warmup"])
 def test_nope_update_vs_bc(benchmark, data, phase):
     agent = NOPE()
-    agent._prepare(data, seed=0, total_updates=NOPE.updates_per_profile["paper"])
+    agent._prepare([data], [0], total_updates=NOPE.updates_per_profile["paper"])  # a stack of one seed, as fit
     step = agent._warmup if phase == "joint" else 0
     cfg = agent.config
     info = compare(
@@ -104,7 +104,7 @@ def test_nope_update_vs_bc(benchmark, data, phase):
 
 def test_ipl_update_vs_bc(benchmark, data):
     agent = IPL()
-    agent._prepare(data, seed=0)
+    agent._prepare([data], [0])
     cfg = agent.config
     steps = 2 * cfg.preference_batch_size * cfg.horizon + cfg.batch_size
     compare(benchmark, agent._update, bc_update(data, cfg.hidden, steps))

@@ -14,6 +14,12 @@ An agent class is constructed with an optional config dataclass instance
   finite, and a pure function of its input once fitted or loaded (deterministic evaluation);
 - ``save(path)`` / ``load(path)``: a loaded agent acts exactly as the saved one.
 
+Optional, for training the seeds of one job together as one stacked model (the sweep then gives
+them one job process): ``fit_seeds(data, budget, seeds, device=..., progress=...,
+on_checkpoint=...)`` with one :class:`AgentData` per seed, returning one training log per seed,
+and ``seed_agent(k)``, seed k as a single-seed agent of its own (act, save, load as after
+``fit``; at a checkpoint, the seed as it stands). See docs/agent-protocol.md, Seed stacks.
+
 Class attributes: ``name``, ``citation``, ``config_class`` (a dataclass; its defaults are the
 published hyperparameters) and ``updates_per_profile`` (the number of updates each budget
 profile means for this agent: ``smoke``, ``quick``, ``paper``; see :mod:`safeneg_bench.profiles`).

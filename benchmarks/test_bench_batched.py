@@ -1,0 +1,71 @@
+"""Seed stacks: the time of one update of K seeds trained as one stacked model (``fit_seeds``)
+over one update of a single seed, for every built-in agent with its default (published) sizes,
+K = 1, 3, 5, measured in the same run on one torch thread.
+
+The time of each update comes from ``on_checkpoint``, called after every update: the median
+over the updates after a short warm-up is the agent's typical update (for SafeDICE the main
+phase, for DWBC an update without its every-100th discriminator step). The K of one agent are
+timed in interleaved rounds, so machine load affects them alike; the ratios are in extra_info
+and printed. Goal on CPU: 3 seeds in at most 1.6x the time of one.
+
+    .venv/bin/python -m pytest benchmarks/test_bench_batched.py --benchmark-only -s
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from safeneg_bench.agents.protocol import Budget
+from safeneg_bench.agents.registry import BUILTIN_AGENTS, REFERENCE_AGENT, resolve_agent
+from safeneg_bench.data import SplitConfig, for_agent, make_split
+from safeneg_bench.data.sources import ContrastSource, record_episodes
+from safeneg_bench.tasks import get_task
+
+STACKS = (1, 3, 5)
+UPDATES, WARMUP, ROUNDS = 40, 8, 2
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # the "one core" of a sweep's job
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def seed_data():
+    """Each seed's own split of one small real pool, as a sweep's seeds have."""
+    pool = record_episodes(get_task("point-goal1"), ContrastSource(), 30, seed=0)
+    split = SplitConfig(n_neg=4, n_union=8, union_neg_fraction=0.5)
+    return [for_agent(pool, make_split(pool, split, seed)) for seed in range(max(STACKS))]
+
+
+def update_seconds(agent_class, data: list, seeds: int) -> list[float]:
+    """The wall time of each update of one ``fit_seeds`` of ``seeds`` seeds, past the warm-up."""
+    marks: list[float] = []
+    budget = Budget("bench", UPDATES, checkpoints=tuple(range(1, UPDATES + 1)))
+    start = time.perf_counter()
+    agent_class().fit_seeds(
+        data[:seeds], budget, list(range(seeds)), on_checkpoint=lambda u: marks.append(time.perf_counter())
+    )
+    return list(np.diff([start, *marks])[WARMUP:])
+
+
+@pytest.mark.parametrize("name", [n for n in BUILTIN_AGENTS if n != REFERENCE_AGENT])
+def test_stacked_update_time_over_one_seed(benchmark, seed_data, name):
+    agent_class = resolve_agent(name).load()
+    times: dict[int, list[float]] = {k: [] for k in STACKS}
+    for _ in range(ROUNDS):  # interleaved: K = 1, 3, 5, 1, 3, 5
+        for k in STACKS:
+            times[k] += update_seconds(agent_class, seed_data, k)
+    benchmark.pedantic(update_seconds, args=(agent_class, seed_data, 3), rounds=1, iterations=1)
+    median_ms = {k: float(np.median(v)) * 1e3 for k, v in times.items()}
+    info = {f"update_ms_k{k}": round(ms, 3) for k, ms in median_ms.items()}
+    info.update({f"ratio_k{k}_over_k1": round(median_ms[k] / median_ms[1], 2) for k in STACKS})
+    benchmark.extra_info.update(info)
+    print(f"\n{name}: " + ", ".join(f"{key} {value}" for key, value in info.items()))
