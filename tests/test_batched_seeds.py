@@ -101,6 +101,7 @@ def test_stacked_seeds_train_and_act_as_separate_runs(name, seed_data, tmp_path)
     assert not np.allclose(stacked.seed_agent(0).act(obs), stacked.seed_agent(1).act(obs))  # seeds differ
 
 
+@pytest.mark.slow
 def test_a_sweep_trains_the_seeds_of_a_job_together_and_files_each_as_its_own(tmp_path):
     settings = RunSettings(tmp_path / "stacked", "smoke", data=TINY_DATA)
     jobs = [Job("bc-union", "point-circle2", seed, TINY_SPLIT) for seed in (0, 1)]

@@ -1,4 +1,6 @@
 """Running one job: train one agent on one (task, pool, split, seed), evaluate it, write its result.
+The seeds of one job can run together (:func:`run_jobs`): one stacked model when the agent has
+``fit_seeds``, one result per seed.
 
 A job's result is raw (:mod:`safeneg_bench.runs.results`): the leaderboard normalizes it by the
 BC-Pref reference of the same task, pool, D_P, profile and seed, which is an ordinary job of the
@@ -174,11 +176,10 @@ def _train_and_evaluate(jobs: list[Job], results: list[Result], settings: RunSet
         data = [view(pool, split) for split in splits]
         options = dict(device=settings.device, progress=settings.progress, on_checkpoint=checkpoint_point)
         started = time.perf_counter()
-        logs = (
-            agent.fit_seeds(data, budget, seeds, **options)
-            if stacked
-            else [agent.fit(data[0], budget, seeds[0], **options)]
-        )
+        if stacked:
+            logs = agent.fit_seeds(data, budget, seeds, **options)
+        else:
+            logs = [agent.fit(data[0], budget, seeds[0], **options)]
         fit_seconds = (time.perf_counter() - started) / len(jobs)  # each seed's share of the stack's time
         done = []
         for k, (job, result) in enumerate(zip(jobs, results)):

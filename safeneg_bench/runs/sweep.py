@@ -50,17 +50,16 @@ def plan(jobs: list[Job], settings: RunSettings) -> list[Job]:
 def _trains_seed_stacks(agent: str) -> bool:
     try:
         return bool(describe_agent(resolve_agent(agent).target).get("fit_seeds"))
-    except (AgentError, BenchError):  # it fails when it runs, with the reason
+    except (AgentError, BenchError):  # the job fails when it runs, with the reason
         return False
 
 
 def stacks(jobs: list[Job]) -> list[list[Job]]:
-    """The jobs in groups that train together: the seeds of one job where its agent trains seed
-    stacks, else one job each. The order of first appearance is kept (references first)."""
+    """The jobs in groups that train together, in order: the seeds of one job where its agent
+    trains seed stacks (same job but for the seed), else one job each."""
     groups: dict[Job, list[Job]] = {}
     for job in jobs:
-        key = dataclasses.replace(job, seed=0) if _trains_seed_stacks(job.agent) else job
-        groups.setdefault(key, []).append(job)
+        groups.setdefault(dataclasses.replace(job, seed=0) if _trains_seed_stacks(job.agent) else job, []).append(job)
     return list(groups.values())
 
 
