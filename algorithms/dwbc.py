@@ -40,6 +40,10 @@ other data together, the same thing in their setting); log-probabilities use the
 Jacobian (theirs: torch's TanhTransform, identical). Defaults are the authors' latest code:
 alpha 7.5, eta 0.5, Adam 1e-4 for both networks, policy weight decay 0.005, batch 256 from each
 set, discriminator updated every 100th iteration, 256x256 policy, 5e5 iterations (main.py).
+Schedule: the discriminator gets the authors' 5e5 / 100 = 5,000 updates whatever the budget
+(every ``updates // discriminator_updates``-th iteration, at least every one): every 100th of
+a 50,000-update budget left it 500 updates and under-fit (AUC 0.74 against 0.875 after 5,000;
+measured in docs/decisions.md, "Budgets from learning curves").
 """
 
 from __future__ import annotations
@@ -63,7 +67,7 @@ class DWBCConfig:
     learning_rate: float = 1e-4  # policy and discriminator
     policy_weight_decay: float = 0.005
     batch_size: int = 256  # from D_N and from D_U each
-    discriminator_update_every: int = 100
+    discriminator_updates: int = 5_000  # authors: every 100th of 5e5 iterations
     actor_hidden: tuple[int, ...] = (256, 256)
     discriminator_branch: int = 128  # width of the (s, a) branch and of the log pi branch
     discriminator_hidden: int = 256
@@ -133,6 +137,11 @@ class DWBC(ActorAgent):
     # smoke: seconds; quick: minutes on one CPU core; paper: the authors' main.py (max_timesteps 5e5).
     updates_per_profile = {"smoke": 200, "quick": 50_000, "paper": 500_000}
 
+    @staticmethod
+    def schedule(config: DWBCConfig, updates: int) -> dict[str, int]:
+        """What a budget of ``updates`` means for the discriminator (module docstring, Schedule)."""
+        return {"discriminator_every": max(1, updates // config.discriminator_updates)}
+
     def __init__(self, config: DWBCConfig | None = None):
         self.config = config or DWBCConfig()
         self.actor: TanhGaussianActor | None = None
@@ -189,13 +198,14 @@ class DWBC(ActorAgent):
             d = self.discriminator(self.actor.normalizer(obs), act, rescale_log_pi(log_pi, cfg.log_pi_range))
             return d, log_pi.sum(-1)
 
+        every = self.schedule(cfg, budget.updates)["discriminator_every"]
         logs, logged = [[] for _ in seeds], log_steps(budget.updates)
         disc_loss = torch.full((len(seeds),), float("nan"))
         for step in training_steps(budget, f"{self.name} fit", progress, on_checkpoint):
             d_union, log_pi_union = score("U")
-            # The authors update the discriminator on every 100th iteration only (1-based count).
+            # The discriminator learns on every `every`-th iteration only (1-based count; schedule).
             # D_N enters nothing else, so it is sampled only then.
-            if step % cfg.discriminator_update_every == 0:
+            if step % every == 0:
                 d_neg, _ = score("N")
                 disc_loss = pu_loss(d_neg, d_union, cfg.eta)  # [K]: the seeds share no parameter
                 disc_opt.zero_grad(set_to_none=True)

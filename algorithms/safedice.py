@@ -43,6 +43,10 @@ Departures, and why:
   of magnitude.
 - He-normal here is PyTorch's untruncated ``kaiming_normal_``; Keras' is truncated.
 - The budget is split between the phases in the authors' proportion (1 : 10).
+- Schedule: with fewer policy updates than the authors' 1e6 the actor's learning rate grows in
+  proportion (rate x updates constant), to at most 1e-3: 1e-3 for the quick profile's 10,000.
+  At the authors' 1e-5 the quick actor is barely fitted (Walker2d return 62 against 1,541 at
+  1e-3; docs/decisions.md, "Budgets from learning curves").
 """
 
 from __future__ import annotations
@@ -77,7 +81,9 @@ class SafeDICEConfig:
     hidden: tuple[int, ...] = (256, 256)
     discriminator_lr: float = 1e-4
     nu_lr: float = 1e-4
-    actor_lr: float = 1e-5
+    actor_lr: float = 1e-5  # at actor_lr_updates policy updates; scaled with the budget (schedule)
+    actor_lr_updates: int = 1_000_000
+    max_actor_lr: float = 1e-3
     discriminator_gp: float = 10.0
     nu_gp: float = 1e-6
     alpha_margin: float = 1e-5
@@ -140,6 +146,14 @@ class SafeDICE(ActorAgent):
     # smoke: seconds; quick: minutes on one CPU core; paper: the authors' 1e5 discriminator
     # pretraining iterations + 1e6 iterations (main_safetygym.py, config/safedice_config.py).
     updates_per_profile = {"smoke": 110, "quick": 11_000, "paper": 1_100_000}
+
+    @staticmethod
+    def schedule(config: SafeDICEConfig, updates: int) -> dict[str, float]:
+        """Discriminator pretraining steps and the actor's learning rate for a budget of
+        ``updates`` (module docstring, Schedule)."""
+        pretrain = int(round(updates * config.pretrain_fraction))
+        scaled = config.actor_lr * config.actor_lr_updates / max(1, updates - pretrain)
+        return {"pretrain": pretrain, "actor_lr": min(config.max_actor_lr, max(config.actor_lr, scaled))}
 
     def __init__(self, config: SafeDICEConfig | None = None):
         self.config = config or SafeDICEConfig()
@@ -221,8 +235,9 @@ class SafeDICE(ActorAgent):
         U = SeedSteps([d.union for d in data], dev, ("observations", "actions", "next_observations", "terminals"))
         disc_opt = torch.optim.Adam(self.discriminator.parameters(), lr=cfg.discriminator_lr)
         nu_opt = torch.optim.Adam(self.nu.parameters(), lr=cfg.nu_lr)
-        actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr)
-        pretrain = int(round(budget.updates * cfg.pretrain_fraction))
+        schedule = self.schedule(cfg, budget.updates)
+        actor_opt = torch.optim.Adam(self.actor.parameters(), lr=schedule["actor_lr"])
+        pretrain = schedule["pretrain"]
         B, K = cfg.batch_size, len(seeds)
         self._reward_stats = ([float("nan")] * K,) * 3  # alpha, reward mean and std of each seed
 

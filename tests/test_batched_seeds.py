@@ -42,10 +42,11 @@ AGENTS = {
             discriminator_branch=32,
             discriminator_hidden=64,
             batch_size=64,
-            discriminator_update_every=10,
+            discriminator_updates=30,  # every 10th of the 300 updates
         ),
     ),
-    "safedice": (SafeDICE, SafeDICEConfig(hidden=(64, 64), batch_size=64)),
+    # the authors' actor rate: at the 1e-3 a short budget gets, rounding grows past 1e-4 in 300 updates
+    "safedice": (SafeDICE, SafeDICEConfig(hidden=(64, 64), batch_size=64, max_actor_lr=1e-5)),
     "ipl": (IPL, IPLConfig(hidden=(64, 64), batch_size=64, preference_batch_size=8)),
     "nope": (NOPE, NOPEConfig(**NOPE_SMALL)),
     "nope-eq8": (NOPEEq8, NOPEEq8Config(**NOPE_SMALL)),

@@ -53,7 +53,7 @@ def test_dwbc_policy_turns_away_from_non_preferred_actions():
         DWBCConfig(
             learning_rate=1e-3,
             policy_weight_decay=0.0,
-            discriminator_update_every=1,
+            discriminator_updates=600,  # every iteration of the 600
             actor_hidden=(64, 64),
             batch_size=128,
         )
@@ -67,3 +67,10 @@ def test_dwbc_policy_turns_away_from_non_preferred_actions():
 def test_updates_per_profile_complete():
     assert set(DWBC.updates_per_profile) == {"smoke", "quick", "paper"}
     assert DWBC.updates_per_profile["paper"] == 500_000
+
+
+def test_the_discriminator_gets_the_authors_5000_updates_whatever_the_budget():
+    config = DWBCConfig()
+    assert DWBC.schedule(config, DWBC.updates_per_profile["paper"]) == {"discriminator_every": 100}  # the authors'
+    assert DWBC.schedule(config, DWBC.updates_per_profile["quick"]) == {"discriminator_every": 10}
+    assert DWBC.schedule(config, DWBC.updates_per_profile["smoke"]) == {"discriminator_every": 1}

@@ -69,3 +69,12 @@ def test_normalized_weights_equal_the_authors_ratio_and_stay_finite():
     # exp(adv - 1) overflows past ~88 (a swimmer smoke run reached it: NaN actor): the ratio must not.
     large = normalized_weights(torch.tensor([100.0, 1000.0, 0.0]))
     assert torch.isfinite(large).all() and torch.isclose(large.sum(), torch.tensor(3.0))
+
+
+def test_the_actor_rate_scales_with_a_shorter_policy_phase():
+    config = SafeDICEConfig()
+    paper, quick = (SafeDICE.schedule(config, SafeDICE.updates_per_profile[p]) for p in ("paper", "quick"))
+    assert paper == {"pretrain": 100_000, "actor_lr": 1e-5}  # the authors' 1e5 + 1e6 at 1e-5
+    assert quick["pretrain"] == 1_000 and quick["actor_lr"] == 1e-3  # 1e-5 x 1e6 / 1e4, at the cap
+    assert SafeDICE.schedule(config, 110_000)["actor_lr"] == 1e-4  # rate x updates constant
+    assert SafeDICE.schedule(SafeDICEConfig(max_actor_lr=1e-5), 11_000)["actor_lr"] == 1e-5  # the authors' rate kept
