@@ -65,7 +65,9 @@ class BC(SeedStack):
     name = "bc"
     citation = "Pomerleau, Efficient training of artificial neural networks for autonomous navigation, 1991"
     config_class = BCConfig
-    updates_per_profile = {"smoke": 200, "quick": 20_000, "paper": 100_000}
+    # quick = paper = OSRL's 1e5: at 2e4 BC-Pref was still learning on Point-Goal1 (cost 24.3 / 12.3 / 5.9
+    # after 10k / 25k / 100k updates; docs/decisions.md, "Budgets from learning curves")
+    updates_per_profile = {"smoke": 200, "quick": 100_000, "paper": 100_000}
 
     def __init__(self, config: BCConfig | None = None):
         self.config = config or BCConfig()
