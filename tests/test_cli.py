@@ -104,7 +104,7 @@ def test_run_resume_leaderboard_end_to_end(tmp_path):
 
 @pytest.mark.slow
 def test_demo_runs_every_agent_on_the_default_pool_and_writes_the_leaderboard(tmp_path):
-    # make demo's path at the smoke budget: Point-Circle2's default pool (built here, 800
+    # make demo's path at the smoke budget: Point-Circle2's default pool (built here, 1200
     # episodes), the five agents and BC-Pref through the runner, then the leaderboard and plots
     result = cli("demo", "--profile", "smoke", "--workers", "2", "--out", tmp_path / "demo")
     assert "5 jobs run (+1 BC-Pref references)" in result.stdout and "0 failed" in result.stdout
