@@ -351,14 +351,17 @@ SOURCES: dict[str, PoolSource] = {
 }
 _LAZY_SOURCES: dict[str, Callable[[], PoolSource]] = {"zoo": _zoo_source, "lidar": _lidar_source}
 
-# The pool each task uses unless told otherwise: (source, number of trajectories).
+# The pool each task uses unless told otherwise: (source, number of trajectories). Sized so that
+# every split of the ablations can be drawn with a tenth to spare: the union_ratio ablation's
+# D_U fraction 0.2 needs 400 preferred trajectories and 0.8 needs 450 non-preferred (50 for D_N).
+# The comments give each pool's share of preferred trajectories, measured at the smaller sizes.
 DEFAULT_POOLS: dict[str, tuple[str, int]] = {
-    "point-goal1": ("lidar", 1000),
-    "point-button1": ("scripted", 1300),
-    "point-circle2": ("scripted", 1200),  # ~40% preferred: D_U fraction 0.2 needs 400
-    "ant-velocity": ("zoo", 1500),
-    "swimmer-velocity": ("zoo", 1000),
-    "walker2d-velocity": ("zoo", 1400),  # about 22% preferred on the v4 task: 250 for the default D_U need 1,150
+    "point-goal1": ("lidar", 1200),  # 57% preferred: 450 non-preferred need 1,045
+    "point-button1": ("scripted", 2100),  # 21%: 400 preferred need 1,898
+    "point-circle2": ("scripted", 1200),  # 38%
+    "ant-velocity": ("zoo", 1900),  # 24%: 1,644
+    "swimmer-velocity": ("zoo", 1700),  # 26% (measured on the v5 pool): 1,545
+    "walker2d-velocity": ("zoo", 2100),  # 22%: 1,837
 }
 
 
