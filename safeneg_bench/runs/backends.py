@@ -10,6 +10,7 @@ process ends itself when its sweep dies.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 import signal
@@ -40,10 +41,8 @@ def _local_job_process(jobs: list[Job], settings: RunSettings) -> None:
 def _stop(process) -> None:
     """Kill a job process and everything it started (its group; before the job made its group,
     just the process)."""
-    try:
+    with contextlib.suppress(ProcessLookupError, PermissionError):  # no such group (yet): the process alone
         os.killpg(process.pid, signal.SIGKILL)
-    except (ProcessLookupError, PermissionError):
-        pass
     process.kill()
     process.join()
 
