@@ -308,8 +308,10 @@ def soft_target_bound(reward_l2: float, gamma: float) -> float:
     of a pair) each step's reward is |r| = (H / lambda) sigmoid(-Delta), Delta the pair's logit;
     once pairs are ranked this is about 0.2 (r = 20 sigmoid(-20 r) for H = 10, lambda = 0.5), so
     Q ~ r / (1 - gamma) ~ 20, ten times inside B. Only a badly misranked pair (sigmoid(-Delta) >
-    1 / H = 0.1, i.e. r > 1 / lambda) asks for more than B, and that is what the clip refuses: it
-    leaves the regularized fixed point alone and caps the feedback loop at the scale of eq. 6."""
+    1 / H = 0.1, i.e. r > 1 / lambda) asks for more than B, and that is what the clip refuses.
+    Measured, the implied reward spreads wider than that estimate (std 4-7 per step on
+    Point-Circle2) and Q grows until 3-9% of the targets reach B, where it levels off
+    (docs/agents/nope.md): the clip, not the penalty alone, is what bounds Q."""
     return math.inf if reward_l2 <= 0 else 1.0 / (reward_l2 * (1.0 - gamma))
 
 

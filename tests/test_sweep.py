@@ -85,21 +85,33 @@ def test_sigkilled_sweep_resumes_with_every_job_done_once(tmp_path):
     assert "0 done, 0 failed, 4 already there" in rerun.stdout
 
 
+MISBEHAVING = Path(__file__).parent / "misbehaving_agents.py"
+
+
 @pytest.mark.slow
 def test_ray_backend_against_a_local_ray_instance(tmp_path):
     ray = pytest.importorskip("ray")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         jobs = [Job("bc-union", "point-circle2", seed, TINY_SPLIT) for seed in (0, 1)]
+        hangs = Job(f"{MISBEHAVING}:HangsInFit", "point-circle2", 0, TINY_SPLIT)
         outcome = run_sweep(
-            jobs, RunSettings(tmp_path / "ray", "smoke", data=TINY_DATA), backend="ray", log=lambda line: None
+            [hangs, *jobs],
+            RunSettings(tmp_path / "ray", "smoke", data=TINY_DATA),
+            backend="ray",
+            job_timeout=60,
+            log=lambda line: None,
         )
-        assert len(outcome.ok) == 2 and not outcome.failed
+        assert len(outcome.ok) == 2
+        assert outcome.failed == [(hangs, "timed out after 60 s (--job-timeout)")]
     finally:
         ray.shutdown()
     local = run_sweep(jobs, RunSettings(tmp_path / "local", "smoke", data=TINY_DATA), workers=1, log=lambda line: None)
     assert len(local.ok) == 2
-    assert _episodes(tmp_path / "ray") == _episodes(tmp_path / "local")
+    local_episodes = _episodes(tmp_path / "local")
+    assert {path: episodes for path, episodes in _episodes(tmp_path / "ray").items() if path in local_episodes} == (
+        local_episodes
+    )
 
 
 def test_splits_with_the_same_preferred_set_share_one_bc_pref(tmp_path):
@@ -118,9 +130,6 @@ def test_splits_with_the_same_preferred_set_share_one_bc_pref(tmp_path):
         ("bc-union", 2),
         ("bc-union", 4),
     ]
-
-
-MISBEHAVING = Path(__file__).parent / "misbehaving_agents.py"
 
 
 @pytest.mark.slow

@@ -93,18 +93,35 @@ def run_local(groups: list[list[Job]], settings: RunSettings, workers: int, job_
             _stop(process)
 
 
-def run_ray(groups: list[list[Job]], settings: RunSettings, address: str | None):
+def run_ray(groups: list[list[Job]], settings: RunSettings, address: str | None, job_timeout: float | None = None):
+    """One Ray core task per group of jobs; yields (job, result). No more tasks are in flight than
+    the cluster has CPUs, so a task runs from the moment it is submitted and ``job_timeout`` can
+    be timed from then; a task past it is cancelled (its worker killed) and its jobs fail."""
     import ray
 
     if not ray.is_initialized():
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
     remote = ray.remote(num_cpus=1)(_job_process)
-    pending = {remote.remote(group, settings): group for group in groups}
-    while pending:
-        done, _ = ray.wait(list(pending), num_returns=1)
-        group = pending.pop(done[0])
-        try:
-            ray.get(done[0])
-            yield from _ended(group, settings, None)
-        except ray.exceptions.RayError as err:
-            yield from _ended(group, settings, f"its Ray task failed ({type(err).__name__})")
+    slots = max(1, int(ray.cluster_resources().get("CPU", 1)))
+    queue, pending = list(groups), {}
+    try:
+        while queue or pending:
+            while queue and len(pending) < slots:
+                group = queue.pop(0)
+                pending[remote.remote(group, settings)] = (group, time.monotonic())
+            done, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
+            for ref in done:
+                group, _ = pending.pop(ref)
+                try:
+                    ray.get(ref)
+                    yield from _ended(group, settings, None)
+                except ray.exceptions.RayError as err:
+                    yield from _ended(group, settings, f"its Ray task failed ({type(err).__name__})")
+            for ref, (group, started) in list(pending.items()):
+                if job_timeout and time.monotonic() - started > job_timeout:
+                    ray.cancel(ref, force=True)
+                    del pending[ref]
+                    yield from _ended(group, settings, f"timed out after {job_timeout:g} s (--job-timeout)")
+    finally:
+        for ref in pending:  # Ctrl-C or an error: stop what still runs
+            ray.cancel(ref, force=True)

@@ -110,7 +110,7 @@ def run_sweep(
     try:
         groups = stacks(todo)
         run = (
-            run_ray(groups, settings, address)
+            run_ray(groups, settings, address, job_timeout)
             if backend == "ray"
             else run_local(groups, settings, workers, job_timeout)
         )
