@@ -186,6 +186,20 @@ def test_ctrl_c_keeps_finished_jobs_and_exits_at_once(tmp_path):
     os.killpg(sweep.pid, signal.SIGINT)
     try:
         _, err = sweep.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        # What still runs, for the report: the sweep itself, or whatever holds its pipes open.
+        processes = subprocess.run(["ps", "-eo", "pid,ppid,pgid,stat,etime,args"], capture_output=True, text=True)
+        alive = [line[:160] for line in processes.stdout.splitlines() if "python" in line or "PID" in line]
+        exited = sweep.poll()
+        os.killpg(sweep.pid, signal.SIGKILL)
+        try:
+            err = sweep.communicate(timeout=10)[1][-2000:]
+        except subprocess.TimeoutExpired:
+            err = "(unread: another process still holds the sweep's pipes)"
+        pytest.fail(
+            f"no end of output within 30 s of Ctrl-C (sweep pid {sweep.pid}, exit code then {exited}); "
+            f"stderr:\n{err}\nprocesses:\n" + "\n".join(alive)
+        )
     finally:
         if sweep.poll() is None:  # do not leave a stuck sweep behind
             os.killpg(sweep.pid, signal.SIGKILL)
