@@ -219,8 +219,14 @@ def test_two_sweeps_never_run_the_same_job(tmp_path):
     assert claim is not None and _claim(job, settings) is None  # this process holds it: a live sweep
     outcome = run_sweep([job], settings, log=lambda line: None)
     assert outcome.skipped == [job] and not outcome.ok
-    claim.write_text("999999999")  # a sweep that died
-    assert _claim(job, settings) is not None
+    claim.write_text("999999999")  # a sweep that died (a bare PID, as older claims hold)
+    claim = _claim(job, settings)
+    assert claim is not None and _claim(job, settings) is None
+    host, pid, start = claim.read_text().split()
+    claim.write_text(f"{host} {pid} {int(start) - 1}")  # this PID, but a process that started earlier
+    assert _claim(job, settings) is not None  # a dead sweep's PID reused: taken over
+    claim.write_text(f"another-host {pid} {start}")  # cannot be checked from here: left alone
+    assert _claim(job, settings) is None
 
 
 def test_a_result_that_cannot_be_read_is_moved_aside(tmp_path):

@@ -63,33 +63,57 @@ def _ended(jobs: list[Job], settings: RunSettings, why: str | None) -> Iterator[
         yield job, result
 
 
-def run_local(groups: list[list[Job]], settings: RunSettings, workers: int, job_timeout: float | None):
-    """One process per group of jobs (the seeds of one job, or one job); yields (job, result)."""
-    context = multiprocessing.get_context("spawn")  # torch and fork do not mix well
+def _schedule(groups: list[list[Job]], settings: RunSettings, slots: int, start, finished, stop, job_timeout):
+    """Run the groups, at most ``slots`` at a time; yields (job, result) as they end.
+
+    ``start(group)`` launches one and returns a handle, ``finished(handles)`` waits up to a
+    second and returns the (handle, why) that ended (why None when its process ended normally,
+    else the reason it failed), ``stop(handle)`` kills one. A group past ``job_timeout`` seconds
+    is stopped and its jobs fail; Ctrl-C or an error stops every running group."""
     queue, running = list(groups), {}
     try:
         while queue or running:
-            while queue and len(running) < workers:
+            while queue and len(running) < slots:
                 group = queue.pop(0)
                 for job in group:
                     job_path(job, settings).unlink(missing_ok=True)  # a failed result being retried
-                process = context.Process(target=_local_job_process, args=(group, settings))
-                process.start()
-                running[process.sentinel] = (process, group, time.monotonic())
-            for sentinel in wait(list(running), timeout=1.0):
-                process, group, _ = running.pop(sentinel)
-                process.join()
-                code = process.exitcode
-                yield from _ended(group, settings, None if code == 0 else f"its process exited with code {code}")
-            for sentinel, (process, group, started) in list(running.items()):
+                running[start(group)] = (group, time.monotonic())
+            for handle, why in finished(list(running)):
+                group, _ = running.pop(handle)
+                yield from _ended(group, settings, why)
+            for handle, (group, started) in list(running.items()):
                 if job_timeout and time.monotonic() - started > job_timeout:
-                    _stop(process)
-                    del running[sentinel]
+                    stop(handle)
+                    del running[handle]
                     yield from _ended(group, settings, f"timed out after {job_timeout:g} s (--job-timeout)")
     finally:
-        # Ctrl-C or an error: stop what still runs, a process that Ctrl-C caught in the middle of
-        # its start included (it is not in ``running`` yet, and exiting would wait for it).
-        for process in {*(p for p, _, _ in running.values()), *multiprocessing.active_children()}:
+        for handle in running:
+            stop(handle)
+
+
+def run_local(groups: list[list[Job]], settings: RunSettings, workers: int, job_timeout: float | None):
+    """One process per group of jobs (the seeds of one job, or one job); yields (job, result)."""
+    context = multiprocessing.get_context("spawn")  # torch and fork do not mix well
+
+    def start(group):
+        process = context.Process(target=_local_job_process, args=(group, settings))
+        process.start()
+        return process
+
+    def finished(processes):
+        by_sentinel = {process.sentinel: process for process in processes}
+        for sentinel in wait(list(by_sentinel), timeout=1.0):
+            process = by_sentinel[sentinel]
+            process.join()
+            code = process.exitcode
+            yield process, None if code == 0 else f"its process exited with code {code}"
+
+    try:
+        yield from _schedule(groups, settings, workers, start, finished, _stop, job_timeout)
+    finally:
+        # A process that Ctrl-C caught in the middle of its start is not among the running ones
+        # yet, and exiting would wait for it.
+        for process in multiprocessing.active_children():
             _stop(process)
 
 
@@ -103,25 +127,22 @@ def run_ray(groups: list[list[Job]], settings: RunSettings, address: str | None,
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
     remote = ray.remote(num_cpus=1)(_job_process)
     slots = max(1, int(ray.cluster_resources().get("CPU", 1)))
-    queue, pending = list(groups), {}
-    try:
-        while queue or pending:
-            while queue and len(pending) < slots:
-                group = queue.pop(0)
-                pending[remote.remote(group, settings)] = (group, time.monotonic())
-            done, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
-            for ref in done:
-                group, _ = pending.pop(ref)
-                try:
-                    ray.get(ref)
-                    yield from _ended(group, settings, None)
-                except ray.exceptions.RayError as err:
-                    yield from _ended(group, settings, f"its Ray task failed ({type(err).__name__})")
-            for ref, (group, started) in list(pending.items()):
-                if job_timeout and time.monotonic() - started > job_timeout:
-                    ray.cancel(ref, force=True)
-                    del pending[ref]
-                    yield from _ended(group, settings, f"timed out after {job_timeout:g} s (--job-timeout)")
-    finally:
-        for ref in pending:  # Ctrl-C or an error: stop what still runs
-            ray.cancel(ref, force=True)
+
+    def finished(refs):
+        done, _ = ray.wait(refs, num_returns=1, timeout=1.0)
+        for ref in done:
+            try:
+                ray.get(ref)
+                yield ref, None
+            except ray.exceptions.RayError as err:
+                yield ref, f"its Ray task failed ({type(err).__name__})"
+
+    yield from _schedule(
+        groups,
+        settings,
+        slots,
+        lambda group: remote.remote(group, settings),
+        finished,
+        lambda ref: ray.cancel(ref, force=True),
+        job_timeout,
+    )

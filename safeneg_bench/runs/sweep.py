@@ -8,14 +8,16 @@ when the agent can (``fit_seeds``); each seed still gets its own claim, result a
 
 Resumable: a result file appears only once its job has finished (atomic rename), so a sweep
 killed at any moment and run again does exactly the missing jobs. A job is claimed (a hidden
-file beside its result naming the sweep's process) before it runs, so two sweeps on one ``out``
-never run it twice; a claim whose sweep has died is taken over.
+file beside its result naming the sweep's host, process and the process's start time) before it
+runs, so two sweeps on one ``out`` never run it twice; a claim whose sweep has died (or whose PID
+now belongs to another process) is taken over.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
+import socket
 from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -63,21 +65,54 @@ def stacks(jobs: list[Job]) -> list[list[Job]]:
     return list(groups.values())
 
 
+def _process_start(pid: int) -> str:
+    """The start time of process ``pid`` in clock ticks since boot (Linux /proc), or "" where it
+    cannot be read: with the PID it names one process, even after the PID is reused."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return ""
+    return stat.rsplit(")", 1)[1].split()[19]  # field 22, counted after the command name
+
+
+def _claim_owner() -> str:
+    return f"{socket.gethostname()} {os.getpid()} {_process_start(os.getpid())}"
+
+
+def _owner_alive(owner: str) -> bool:
+    """Whether the sweep named by a claim's text still runs. A claim from another host cannot be
+    checked from here and counts as live; a bare PID (no host, no start time) is checked by PID
+    alone."""
+    fields = owner.split()
+    if len(fields) < 2:
+        fields = [socket.gethostname(), *fields]
+    host, pid, start = (fields + ["", ""])[:3]
+    if host != socket.gethostname():
+        return True
+    try:
+        os.kill(int(pid), 0)
+    except (ValueError, ProcessLookupError, PermissionError):
+        return False
+    return not start or _process_start(int(pid)) in ("", start)  # a reused PID starts later
+
+
 def _claim(job: Job, settings: RunSettings) -> Path | None:
-    """A claim file beside the job's result, or None when a live sweep holds it."""
+    """A claim file beside the job's result naming this sweep (host, PID and the process's start
+    time), or None when a live sweep holds it."""
     claim = job_path(job, settings).with_name(f".{job_path(job, settings).name}.claim")
     claim.parent.mkdir(parents=True, exist_ok=True)
     try:
         fd = os.open(claim, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
     except FileExistsError:
         try:
-            os.kill(int(claim.read_text() or 0), 0)
-            return None  # its sweep is alive
-        except (ValueError, ProcessLookupError, PermissionError, FileNotFoundError):
-            claim.unlink(missing_ok=True)  # left by a sweep that died
-            return _claim(job, settings)
+            if _owner_alive(claim.read_text()):
+                return None
+        except FileNotFoundError:  # its sweep just finished
+            pass
+        claim.unlink(missing_ok=True)  # left by a sweep that died
+        return _claim(job, settings)
     with os.fdopen(fd, "w") as f:
-        f.write(str(os.getpid()))
+        f.write(_claim_owner())
     return claim
 
 
