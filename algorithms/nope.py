@@ -126,7 +126,7 @@ class NOPEConfig:
     weight_clip: float | None = None  # cap each weight at weight_clip / B (then renormalize)
     expectile: float = 0.5  # of the in-sample value V (advantage weighting)
     # Left open by the paper.
-    tau: float = 0.005  # Polyak rate of the target Q_hat
+    tau: float = 0.02  # Polyak rate of the target Q_hat (0.005, IPL's, leaves Q growing at the quick budget)
     flow_hidden: tuple[int, ...] = (256, 256)
     q_hidden: tuple[int, ...] = (256, 256)
     flow_learning_rate: float = 3e-4
