@@ -333,6 +333,31 @@ def test_learning_curves_flag_an_agent_still_learning(tmp_path):
     assert (tmp_path / "board" / "learning_curves.png").stat().st_size > 1000
 
 
+def test_training_diagnostics_show_the_critic_still_growing_or_levelled(tmp_path):
+    from safeneg_bench.leaderboard.curves import training_diagnostics
+
+    out = tmp_path / "runs"
+    for seed in range(2):
+        for agent in COSTS:
+            log = ()
+            if agent in ("nope", "dwbc"):  # nope's critic levels off at 50; dwbc logs no ess / q_std
+                log = tuple(
+                    {"update": u, "ess": 24.0 + seed, "q_std": min(u, 500) / 10, "loss": 1.0}
+                    if agent == "nope"
+                    else {"update": u, "loss": 1.0}
+                    for u in range(100, 1001, 100)
+                )
+            _write(out, agent, "ant-velocity", seed, updates=1000, train_log=log)
+    diagnostics = training_diagnostics(load_runs(out))
+    assert set(diagnostics) == {("ant-velocity", "nope")}
+    fractions, q_std = diagnostics[("ant-velocity", "nope")]["q_std"]
+    assert fractions[0] == 0.1 and fractions[-1] == 1.0 and q_std.shape == (2, 10)
+    text = write_leaderboard(out, tmp_path / "board", reps=50).read_text()
+    row = next(line for line in text.splitlines() if line.startswith("| ant-velocity | nope"))
+    assert [float(cell) for cell in row.strip("|").split("|")[2:]] == [24.5, 50.0, 50.0, 1.0]
+    assert (tmp_path / "board" / "training_diagnostics.png").stat().st_size > 1000
+
+
 def test_the_budgets_table_is_read_from_the_agents_code():
     from safeneg_bench.agents.registry import BUILTIN_AGENTS, resolve_agent
     from safeneg_bench.leaderboard.report import _budgets_section

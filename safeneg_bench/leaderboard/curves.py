@@ -3,7 +3,8 @@
 Each job is evaluated at points along its budget (the harness's checkpoints, then its own final
 evaluation); here the points become normalized return and cost against the fraction of the
 budget, with 95% bootstrap CIs over seeds and episodes, and an agent is *still learning* on a
-task when its last two points' intervals do not overlap on either score.
+task when its last two points' intervals do not overlap on either score. The training logs'
+diagnostics (NOPE's effective sample size and critic spread) are drawn the same way.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -83,6 +85,62 @@ def curve_figure(curves, agents: list[str], path: Path) -> Path:
             ax.set_xlabel("fraction of the budget", fontsize=8)
     axes[0, 0].legend(fontsize=7)
     fig.suptitle("Learning curves (95% bootstrap CIs over seeds and episodes)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+DIAGNOSTICS = ("ess", "q_std")  # NOPE's weights' effective sample size and its critic's spread
+
+
+def training_diagnostics(runs, keys=DIAGNOSTICS) -> dict[tuple[str, str], dict[str, tuple[np.ndarray, np.ndarray]]]:
+    """(task, agent) -> key -> (fractions of the budget [P], values [seeds, P]) from the training
+    logs, at the updates every seed logged; agents whose logs lack a key have no entry for it."""
+    groups = defaultdict(list)
+    for run in runs:
+        if run.train_log and run.updates:
+            groups[(run.task, run.agent)].append(run)
+    diagnostics = {}
+    for group, members in sorted(groups.items()):
+        members = sorted(members, key=lambda r: r.seed)
+        by_key = {}
+        for key in keys:
+            logs = [{e["update"]: e[key] for e in r.train_log if key in e} for r in members]
+            updates = sorted(set.intersection(*(set(log) for log in logs)))
+            if len(updates) >= 2:
+                values = np.array([[log[u] for u in updates] for log in logs], dtype=float)
+                by_key[key] = (np.array(updates, dtype=float) / members[0].updates, values)
+        if by_key:
+            diagnostics[group] = by_key
+    return diagnostics
+
+
+def diagnostics_figure(diagnostics, agents: list[str], path: Path, keys=DIAGNOSTICS) -> Path:
+    """One row per task; each key against the fraction of the budget, one line per agent (the
+    seeds' mean) with the seeds' range as a band."""
+    tasks = sorted({task for task, _ in diagnostics})
+    palette = plt.get_cmap("tab10")
+    colors = {agent: palette(i % 10) for i, agent in enumerate(agents)}
+    fig, axes = plt.subplots(len(tasks), len(keys), figsize=(9.0, 2.4 * len(tasks)), squeeze=False)
+    for i, task in enumerate(tasks):
+        for j, key in enumerate(keys):
+            ax = axes[i, j]
+            for agent in agents:
+                series = diagnostics.get((task, agent), {}).get(key)
+                if series is None:
+                    continue
+                x, values = series
+                ax.plot(x, values.mean(0), color=colors[agent], label=agent)
+                ax.fill_between(x, values.min(0), values.max(0), color=colors[agent], alpha=0.15)
+            ax.set_title(f"{task}: {key}", fontsize=9)
+            ax.set_xlabel("fraction of the budget", fontsize=8)
+            ax.tick_params(labelsize=7)
+    for ax in axes.flat:
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+            break
+    fig.suptitle("Training diagnostics from the results' training logs (mean over seeds, band: range)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
 from tabulate import tabulate
 
 from safeneg_bench.leaderboard import plots
@@ -227,11 +228,56 @@ def write_leaderboard(
             "",
         ]
     lines += _curves_section(ranked, agents, folder)
+    lines += _diagnostics_section(ranked, agents, folder)
     lines += behaviour_section(runs_dir, ranked, agents, folder)
     lines += _budgets_section()
     lines += _compute_section(runs, agents)
     path.write_text("\n".join(lines))
     return path
+
+
+def _diagnostics_section(ranked, agents, folder: Path) -> list[str]:
+    """NOPE's weights and critic over training, from the ranked results' training logs: does the
+    effective sample size stay up, and has the critic's spread stopped growing?"""
+    from safeneg_bench.leaderboard.curves import diagnostics_figure, training_diagnostics
+
+    diagnostics = training_diagnostics(ranked)
+    if not diagnostics:
+        return []
+    figure = diagnostics_figure(diagnostics, agents, folder / "training_diagnostics.png")
+    rows = []
+    for (task, agent), series in sorted(diagnostics.items()):
+        row = [task, agent]
+        if "ess" in series:
+            row.append(f"{series['ess'][1][:, -1].mean():.1f}")
+        else:
+            row.append("")
+        if "q_std" in series:
+            x, values = series["q_std"]
+            quarter = int(np.argmin(np.abs(x - 0.75)))
+            end, before = values[:, -1].mean(), values[:, quarter].mean()
+            row += [f"{before:.1f}", f"{end:.1f}", f"{end / before:.2f}" if before > 0 else ""]
+        else:
+            row += ["", "", ""]
+        rows.append(row)
+    return [
+        "## Training diagnostics",
+        "",
+        "From the training logs the results carry: `ess` is the effective sample size of NOPE's 64 segment"
+        " weights (64: uniform, 1: one segment takes all), averaged over the updates since the log's previous"
+        " entry; `q_std` the critic's standard deviation over a preference batch. Means over seeds at the"
+        " end of training and, for `q_std`, at 75% of the budget: a ratio near 1 means the critic's spread"
+        " has stopped growing.",
+        "",
+        tabulate(
+            rows,
+            ["task", "agent", "ess at the end (of 64)", "q_std at 75%", "q_std at the end", "end / 75%"],
+            tablefmt="github",
+        ),
+        "",
+        f"![training diagnostics]({figure.name})",
+        "",
+    ]
 
 
 def _budgets_section() -> list[str]:

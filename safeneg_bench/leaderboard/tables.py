@@ -64,6 +64,10 @@ class Run:
     # The learning curve: (fraction of the budget, score -> per-episode values), normalized as the
     # final episodes are; empty for a result without one.
     curve: tuple[tuple[float, dict[str, np.ndarray]], ...] = ()
+    # The agent's training log as the result records it ({"update": int, ...} dicts); empty when
+    # the agent logs nothing.
+    train_log: tuple[dict, ...] = ()
+    updates: int = 0  # the job's budget of updates
 
 
 def load_runs(runs_dir: str | os.PathLike) -> list[Run]:
@@ -198,6 +202,8 @@ def _run(result: Result, split: SplitConfig, reference: Result) -> Run:
         seconds,
         result.profile,
         curve,
+        result.train_log,
+        result.updates,
     )
 
 
