@@ -7,6 +7,7 @@ import pytest
 
 from helpers import POOL, write_result_file
 from safeneg_bench.data import SplitConfig
+from safeneg_bench.data.pool import PoolError
 from safeneg_bench.leaderboard.report import write_leaderboard
 from safeneg_bench.leaderboard.tables import Run, headline, load_runs, probability_of_improvement, task_table
 from safeneg_bench.runs.results import ResultError, write_json_atomic
@@ -126,10 +127,11 @@ def test_forged_or_malformed_results_are_refused_naming_the_file(runs_dir, forge
 def test_non_finite_numbers_and_stray_copies_are_refused(runs_dir):
     path = _write(runs_dir, "dwbc", "ant-velocity", 1)
     record = json.loads(path.read_text())
-    record["episodes"][3]["return"] = float("inf")
-    path.write_text(json.dumps(record))  # written as Infinity, which Python's json reads back
-    with pytest.raises(ResultError, match="finite number"):
-        load_runs(runs_dir)
+    for value in (float("inf"), float("nan")):
+        record["episodes"][3]["return"] = value
+        path.write_text(json.dumps(record))  # written as Infinity / NaN, which Python's json reads back
+        with pytest.raises(ResultError, match="finite number"):
+            load_runs(runs_dir)
     _write(runs_dir, "dwbc", "ant-velocity", 1)
     copy = path.with_name("seed1 (copy).json")
     copy.write_text(path.read_text())
@@ -192,6 +194,11 @@ def test_a_result_whose_cached_pool_has_another_hash_is_refused(runs_dir, monkey
     monkeypatch.setenv("SAFENEG_DATA_DIR", str(tmp_path / "pools"))
     with pytest.raises(ResultError, match="does not match the pool it names"):
         load_runs(runs_dir)
+    with h5py.File(pool_file, "a") as f:
+        del f["safeneg"].attrs["content_hash"]  # a pool that can no longer vouch for its results
+    with pytest.raises(PoolError, match="no readable content hash") as info:
+        load_runs(runs_dir)
+    assert str(pool_file) in str(info.value)
 
 
 def test_ablation_curves_hold_only_ablated_agents_on_common_seeds(runs_dir):

@@ -109,3 +109,6 @@ def test_an_agent_by_path_is_filed_under_its_class_name(tmp_path):
     escape.write_text("class A:\n    name = '../../x'\n")
     with pytest.raises(UnknownAgentError, match="expected a name of letters"):
         resolve_agent(f"{escape}:A")
+    for name in ("..:", "../..:X", ".."):  # never a module or a path outside --out
+        with pytest.raises(UnknownAgentError, match="agent"):
+            resolve_agent(name)

@@ -416,7 +416,8 @@ def ensure_pool(task: str, source: str, n_trajectories: int, seed: int = 0, prog
 
 def cached_pool_hash(task: str, pool_key: str) -> str | None:
     """The content hash stored in the cached pool file named ``pool_key`` (a :func:`pool_path`
-    stem), or None when that file is not on disk or carries none."""
+    stem), or None when that file is not on disk. A file there that cannot be read or carries no
+    hash is a PoolError: it cannot vouch for the results made on it."""
     import h5py
 
     path = data_dir() / get_task(task).name / f"{pool_key}.hdf5"
@@ -426,7 +427,10 @@ def cached_pool_hash(task: str, pool_key: str) -> str | None:
         with h5py.File(path, "r") as f:
             return str(f["safeneg"].attrs["content_hash"])
     except (OSError, KeyError):
-        return None
+        raise PoolError(
+            f"{path}: no readable content hash (safeneg/content_hash); rebuild it with"
+            f" safeneg-bench data build --task {get_task(task).name}"
+        ) from None
 
 
 @dataclass(frozen=True)
