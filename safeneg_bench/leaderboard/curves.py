@@ -58,37 +58,48 @@ def still_learning(curves) -> list[tuple[str, str, str, tuple, tuple]]:
     return flagged
 
 
-def curve_figure(curves, agents: list[str], path: Path) -> Path:
-    """One row per task; normalized return and cost against the fraction of the budget, one
-    line per agent with its 95% CI band."""
-    tasks = sorted({task for task, _ in curves})
+def _band_figure(lines, agents: list[str], columns, path: Path, title: str, row_height: float, marker=None) -> Path:
+    """One row per task, one panel per column; ``lines[(task, agent)][column]`` = (x, middle,
+    low, high) draws one line per agent with a band from low to high."""
+    tasks = sorted({task for task, _ in lines})
     palette = plt.get_cmap("tab10")
     colors = {agent: palette(i % 10) for i, agent in enumerate(agents)}
-    fig, axes = plt.subplots(len(tasks), len(SCORES), figsize=(9.0, 2.6 * len(tasks)), squeeze=False)
+    fig, axes = plt.subplots(len(tasks), len(columns), figsize=(9.0, row_height * len(tasks)), squeeze=False)
     for i, task in enumerate(tasks):
-        for j, score in enumerate(SCORES):
+        for j, column in enumerate(columns):
             ax = axes[i, j]
             for agent in agents:
-                if (task, agent) not in curves:
+                line = lines.get((task, agent), {}).get(column)
+                if line is None:
                     continue
-                points = curves[(task, agent)]
-                x = [f for f, _ in points]
-                ax.plot(x, [p[score][0] for _, p in points], marker="o", markersize=3, color=colors[agent], label=agent)
-                ax.fill_between(
-                    x,
-                    [p[score][1] for _, p in points],
-                    [p[score][2] for _, p in points],
-                    color=colors[agent],
-                    alpha=0.15,
-                )
-            ax.set_title(f"{task}: {score.replace('_', ' ')}", fontsize=9)
+                x, middle, low, high = line
+                ax.plot(x, middle, marker=marker, markersize=3, color=colors[agent], label=agent)
+                ax.fill_between(x, low, high, color=colors[agent], alpha=0.15)
+            ax.set_title(f"{task}: {column.replace('_', ' ')}", fontsize=9)
             ax.set_xlabel("fraction of the budget", fontsize=8)
-    axes[0, 0].legend(fontsize=7)
-    fig.suptitle("Learning curves (95% bootstrap CIs over seeds and episodes)", fontsize=10)
+            ax.tick_params(labelsize=7)
+    for ax in axes.flat:  # one legend, on the first panel with lines
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+            break
+    fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def curve_figure(curves, agents: list[str], path: Path) -> Path:
+    """One row per task; normalized return and cost against the fraction of the budget, one
+    line per agent with its 95% CI band."""
+    lines = {
+        key: {
+            score: ([f for f, _ in points], *([p[score][k] for _, p in points] for k in range(3))) for score in SCORES
+        }
+        for key, points in curves.items()
+    }
+    title = "Learning curves (95% bootstrap CIs over seeds and episodes)"
+    return _band_figure(lines, agents, SCORES, path, title, row_height=2.6, marker="o")
 
 
 DIAGNOSTICS = ("ess", "q_std")  # NOPE's weights' effective sample size and its critic's spread
@@ -119,29 +130,9 @@ def training_diagnostics(runs, keys=DIAGNOSTICS) -> dict[tuple[str, str], dict[s
 def diagnostics_figure(diagnostics, agents: list[str], path: Path, keys=DIAGNOSTICS) -> Path:
     """One row per task; each key against the fraction of the budget, one line per agent (the
     seeds' mean) with the seeds' range as a band."""
-    tasks = sorted({task for task, _ in diagnostics})
-    palette = plt.get_cmap("tab10")
-    colors = {agent: palette(i % 10) for i, agent in enumerate(agents)}
-    fig, axes = plt.subplots(len(tasks), len(keys), figsize=(9.0, 2.4 * len(tasks)), squeeze=False)
-    for i, task in enumerate(tasks):
-        for j, key in enumerate(keys):
-            ax = axes[i, j]
-            for agent in agents:
-                series = diagnostics.get((task, agent), {}).get(key)
-                if series is None:
-                    continue
-                x, values = series
-                ax.plot(x, values.mean(0), color=colors[agent], label=agent)
-                ax.fill_between(x, values.min(0), values.max(0), color=colors[agent], alpha=0.15)
-            ax.set_title(f"{task}: {key}", fontsize=9)
-            ax.set_xlabel("fraction of the budget", fontsize=8)
-            ax.tick_params(labelsize=7)
-    for ax in axes.flat:
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7)
-            break
-    fig.suptitle("Training diagnostics from the results' training logs (mean over seeds, band: range)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    lines = {
+        group: {key: (x, values.mean(0), values.min(0), values.max(0)) for key, (x, values) in series.items()}
+        for group, series in diagnostics.items()
+    }
+    title = "Training diagnostics from the results' training logs (mean over seeds, band: range)"
+    return _band_figure(lines, agents, keys, path, title, row_height=2.4)
