@@ -201,7 +201,16 @@ def test_ctrl_c_keeps_finished_jobs_and_exits_at_once(tmp_path):
         "--out",
         str(out),
     ]
-    sweep = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    # SIGINT's default action restored in the child: a shell that starts the test suite in the
+    # background passes SIGINT down ignored, and Python then keeps ignoring it (no Ctrl-C).
+    sweep = subprocess.Popen(
+        command,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     deadline = time.time() + 300
     # The references (two seeds, trained together) and the bc-union jobs (likewise) finish; then
     # the hanging jobs hold both workers.
