@@ -105,10 +105,11 @@ def _claim(job: Job, settings: RunSettings) -> Path | None:
         fd = os.open(claim, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
     except FileExistsError:
         try:
-            if _owner_alive(claim.read_text()):
-                return None
-        except FileNotFoundError:  # its sweep just finished
-            pass
+            alive = _owner_alive(claim.read_text())
+        except FileNotFoundError:  # released by its sweep just now
+            alive = False
+        if alive:
+            return None
         claim.unlink(missing_ok=True)  # left by a sweep that died
         return _claim(job, settings)
     with os.fdopen(fd, "w") as f:
