@@ -157,9 +157,16 @@ def navigation_grid(columns: dict[str, Sequence[Trace]], path: Path, title: str,
 
 
 def speed_figure(columns: dict[str, Sequence[Trace]], path: Path, title: str) -> Path:
-    """One panel per key: speed over the episode against the threshold, a few episodes each."""
-    fig, axes = plt.subplots(1, len(columns), figsize=(3.3 * len(columns) + 0.3, 3.0), squeeze=False, sharey=True)
-    for ax, (name, traces) in zip(axes[0], columns.items(), strict=True):
+    """One panel per key: speed over the episode against the threshold, a few episodes each; at
+    most four panels a row, so that a board of many agents stays readable."""
+    width = min(4, len(columns))
+    height = -(-len(columns) // width)
+    fig, axes = plt.subplots(
+        height, width, figsize=(3.6 * width + 0.3, 2.9 * height + 0.4), squeeze=False, sharey=True
+    )
+    for ax in axes.flat[len(columns) :]:
+        ax.axis("off")
+    for ax, (name, traces) in zip(axes.flat, columns.items(), strict=False):
         for k, trace in enumerate(traces):
             color = EPISODE_COLORS[k % len(EPISODE_COLORS)]
             flags = np.asarray(trace.cost_flags) > 0
@@ -180,7 +187,8 @@ def speed_figure(columns: dict[str, Sequence[Trace]], path: Path, title: str) ->
         ax.set_xlabel("step", fontsize=7)
         ax.tick_params(labelsize=6)
         ax.legend(fontsize=5, loc="best", framealpha=0.6)
-    axes[0, 0].set_ylabel("speed (mean over each sample's steps)", fontsize=7)
+    for row in axes:
+        row[0].set_ylabel("speed (mean over each sample's steps)", fontsize=7)
     fig.suptitle(f"{title}\ndashed: the cost threshold; red: samples whose steps had a cost", fontsize=8)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
