@@ -161,9 +161,7 @@ def speed_figure(columns: dict[str, Sequence[Trace]], path: Path, title: str) ->
     most four panels a row, so that a board of many agents stays readable."""
     width = min(4, len(columns))
     height = -(-len(columns) // width)
-    fig, axes = plt.subplots(
-        height, width, figsize=(3.6 * width + 0.3, 2.9 * height + 0.4), squeeze=False, sharey=True
-    )
+    fig, axes = plt.subplots(height, width, figsize=(3.6 * width + 0.3, 2.9 * height + 0.4), squeeze=False, sharey=True)
     for ax in axes.flat[len(columns) :]:
         ax.axis("off")
     for ax, (name, traces) in zip(axes.flat, columns.items(), strict=False):
