@@ -8,16 +8,25 @@ phase, for DWBC an update without its every-100th discriminator step). The K of 
 timed in interleaved rounds, so machine load affects them alike; the ratios are in extra_info
 and printed. Goal on CPU: 3 seeds in at most 1.6x the time of one.
 
+Two numbers say how far stacking can go on this core, both from the same run:
+- ``fixed_fraction``: the share of one seed's update that did not grow with K,
+  (3 - ratio_k3) / 2 if time = fixed + K * per_seed. A K = 3 ratio of 1.6 needs 0.7.
+- ``matmul_floor_k3``: three seeds' matrix-product FLOPs (``torch.utils.flop_counter``) at the
+  FLOP rate of a large single-thread sgemm measured here, over one seed's update time: the
+  ratio if everything but the matrix products were free and they ran at the core's peak.
+
     .venv/bin/python -m pytest benchmarks/test_bench_batched.py --benchmark-only -s
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
 import pytest
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.agents.registry import BUILTIN_AGENTS, REFERENCE_AGENT, resolve_agent
@@ -45,19 +54,45 @@ def seed_data():
     return [for_agent(pool, make_split(pool, split, seed)) for seed in range(max(STACKS))]
 
 
+@pytest.fixture(scope="module")
+def sgemm_flops_per_second() -> float:
+    """One thread's FLOP rate on a 1024^3 single-precision matrix product."""
+    a, b = torch.randn(1024, 1024), torch.randn(1024, 1024)
+    for _ in range(3):
+        a @ b
+    start, n = time.perf_counter(), 20
+    for _ in range(n):
+        a @ b
+    return 2 * 1024**3 * n / (time.perf_counter() - start)
+
+
+def _agent(agent_class):
+    agent = agent_class()
+    if hasattr(agent.config, "log_points"):  # the diagnostics' extra passes are not an update's cost
+        agent.config = dataclasses.replace(agent.config, log_points=2)
+    return agent
+
+
 def update_seconds(agent_class, data: list, seeds: int) -> list[float]:
     """The wall time of each update of one ``fit_seeds`` of ``seeds`` seeds, past the warm-up."""
     marks: list[float] = []
     budget = Budget("bench", UPDATES, checkpoints=tuple(range(1, UPDATES + 1)))
     start = time.perf_counter()
-    agent_class().fit_seeds(
+    _agent(agent_class).fit_seeds(
         data[:seeds], budget, list(range(seeds)), on_checkpoint=lambda u: marks.append(time.perf_counter())
     )
     return list(np.diff([start, *marks])[WARMUP:])
 
 
+def matmul_flops_per_update(agent_class, data: list) -> float:
+    """Matrix-product FLOPs of one single-seed update, averaged over ``UPDATES``."""
+    with FlopCounterMode(display=False) as counter:
+        _agent(agent_class).fit_seeds(data[:1], Budget("bench", UPDATES), [0])
+    return counter.get_total_flops() / UPDATES
+
+
 @pytest.mark.parametrize("name", [n for n in BUILTIN_AGENTS if n != REFERENCE_AGENT])
-def test_stacked_update_time_over_one_seed(benchmark, seed_data, name):
+def test_stacked_update_time_over_one_seed(benchmark, seed_data, sgemm_flops_per_second, name):
     agent_class = resolve_agent(name).load()
     times: dict[int, list[float]] = {k: [] for k in STACKS}
     for _ in range(ROUNDS):  # interleaved: K = 1, 3, 5, 1, 3, 5
@@ -67,5 +102,10 @@ def test_stacked_update_time_over_one_seed(benchmark, seed_data, name):
     median_ms = {k: float(np.median(v)) * 1e3 for k, v in times.items()}
     info = {f"update_ms_k{k}": round(ms, 3) for k, ms in median_ms.items()}
     info.update({f"ratio_k{k}_over_k1": round(median_ms[k] / median_ms[1], 2) for k in STACKS})
+    flops = matmul_flops_per_update(agent_class, seed_data)
+    info["fixed_fraction"] = round((3 - median_ms[3] / median_ms[1]) / 2, 2)
+    info["matmul_floor_k3"] = round(3 * flops / sgemm_flops_per_second / (median_ms[1] / 1e3), 2)
+    info["matmul_gflop_per_update"] = round(flops / 1e9, 3)
+    info["sgemm_gflop_per_s"] = round(sgemm_flops_per_second / 1e9, 1)
     benchmark.extra_info.update(info)
     print(f"\n{name}: " + ", ".join(f"{key} {value}" for key, value in info.items()))

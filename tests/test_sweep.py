@@ -12,8 +12,9 @@ import pytest
 
 from helpers import TINY
 from safeneg_bench.data import SplitConfig
+from safeneg_bench.runs import sweep as sweep_module
 from safeneg_bench.runs.ablations import ABLATIONS, ablation_splits
-from safeneg_bench.runs.runner import DataConfig, Job, RunSettings
+from safeneg_bench.runs.runner import DataConfig, Job, RunSettings, job_path
 from safeneg_bench.runs.sweep import run_sweep
 
 TINY_DATA = DataConfig("contrast", 30, 0)
@@ -261,12 +262,46 @@ def test_two_sweeps_never_run_the_same_job(tmp_path):
     host, pid, start = claim.read_text().split()
     claim.write_text(f"{host} {pid} {int(start) - 1}")  # this PID, but a process that started earlier
     assert _claim(job, settings) is not None  # a dead sweep's PID reused: taken over
-    claim.write_text(f"another-host {pid} {start}")  # cannot be checked from here: left alone
+    claim.write_text(f"another-host {pid} {start}")  # cannot be checked from here: live while refreshed
     assert _claim(job, settings) is None
+    stale = time.time() - sweep_module.STALE_S - 1
+    os.utime(claim, (stale, stale))  # not refreshed for longer than STALE_S: its sweep is gone
+    assert _claim(job, settings) is not None
+
+
+def test_a_sweep_refreshes_its_claims_and_releases_each_with_its_result(tmp_path, monkeypatch):
+    from safeneg_bench.runs.sweep import _Heartbeat
+
+    monkeypatch.setattr(sweep_module, "HEARTBEAT_S", 0.05)
+    held = tmp_path / ".held.claim"
+    held.write_text("this sweep")
+    os.utime(held, (0, 0))
+    heartbeat = _Heartbeat({"job": held})
+    time.sleep(0.5)
+    assert time.time() - held.stat().st_mtime < 5  # refreshed
+    heartbeat.release_all()
+    assert not held.exists()
+
+    settings = RunSettings(tmp_path / "runs", "smoke", data=TINY_DATA)
+    first, second = Job("bc-union", "point-circle2", 0, TINY_SPLIT), Job("flow-bc", "point-circle2", 0, TINY_SPLIT)
+    claims_then: dict[Job, list[bool]] = {}
+
+    def log(_line):  # called as each job's result arrives
+        finished = next((j for j in (first, second) if job_path(j, settings).exists() and j not in claims_then), None)
+        if finished is None:  # the BC-Pref reference's result
+            return
+        claims_then[finished] = [
+            job_path(j, settings).with_name(f".{job_path(j, settings).name}.claim").exists() for j in (first, second)
+        ]
+
+    outcome = run_sweep([first, second], settings, log=log)
+    assert outcome.ok == [first, second]
+    assert claims_then[first] == [False, True]  # its own claim gone, the pending job's still held
+    assert claims_then[second] == [False, False]
 
 
 def test_a_result_that_cannot_be_read_is_moved_aside(tmp_path):
-    from safeneg_bench.runs.runner import job_path, job_state
+    from safeneg_bench.runs.runner import job_state
 
     settings = RunSettings(tmp_path, "smoke", data=TINY_DATA)
     job = Job("bc-union", "point-circle2", 0, TINY_SPLIT)

@@ -9,15 +9,22 @@ when the agent can (``fit_seeds``); each seed still gets its own claim, result a
 Resumable: a result file appears only once its job has finished (atomic rename), so a sweep
 killed at any moment and run again does exactly the missing jobs. A job is claimed (a hidden
 file beside its result naming the sweep's host, process and the process's start time) before it
-runs, so two sweeps on one ``out`` never run it twice; a claim whose sweep has died (or whose PID
-now belongs to another process) is taken over.
+runs, so two sweeps on one ``out`` never run it twice, and released as soon as the job has its
+result. A claim whose sweep has died (or whose PID now belongs to another process) is taken
+over. A sweep on another host cannot be asked whether it lives, so a sweep refreshes its claims'
+modification times every ``HEARTBEAT_S`` seconds, and another host's claim older than
+``STALE_S`` is taken over (the ``out`` of a cluster is a shared file system whose clocks agree
+to well within that).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import socket
+import threading
+import time
 from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +35,9 @@ from safeneg_bench.errors import BenchError, InputError
 from safeneg_bench.runs.backends import run_local, run_ray
 from safeneg_bench.runs.results import read_result
 from safeneg_bench.runs.runner import Job, RunSettings, check_data, describe, job_path, needs_run
+
+HEARTBEAT_S = 60.0  # how often a sweep refreshes the claims it holds
+STALE_S = 600.0  # another host's claim not refreshed for this long is a dead sweep's
 
 
 @dataclass
@@ -79,16 +89,16 @@ def _claim_owner() -> str:
     return f"{socket.gethostname()} {os.getpid()} {_process_start(os.getpid())}"
 
 
-def _owner_alive(owner: str) -> bool:
-    """Whether the sweep named by a claim's text still runs. A claim from another host cannot be
-    checked from here and counts as live; a bare PID (no host, no start time) is checked by PID
-    alone."""
+def _owner_alive(owner: str, age_s: float) -> bool:
+    """Whether the sweep named by a claim's text still runs, ``age_s`` seconds after the claim
+    was last refreshed. A claim from another host lives while it is refreshed; a bare PID (no
+    host, no start time) is checked by PID alone."""
     fields = owner.split()
     if len(fields) < 2:
         fields = [socket.gethostname(), *fields]
     host, pid, start = (fields + ["", ""])[:3]
     if host != socket.gethostname():
-        return True
+        return age_s < STALE_S
     try:
         os.kill(int(pid), 0)
     except (ValueError, ProcessLookupError, PermissionError):
@@ -105,7 +115,7 @@ def _claim(job: Job, settings: RunSettings) -> Path | None:
         fd = os.open(claim, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
     except FileExistsError:
         try:
-            alive = _owner_alive(claim.read_text())
+            alive = _owner_alive(claim.read_text(), time.time() - claim.stat().st_mtime)
         except FileNotFoundError:  # released by its sweep just now
             alive = False
         if alive:
@@ -115,6 +125,34 @@ def _claim(job: Job, settings: RunSettings) -> Path | None:
     with os.fdopen(fd, "w") as f:
         f.write(_claim_owner())
     return claim
+
+
+class _Heartbeat:
+    """Refreshes the modification time of the claims a sweep holds, from a thread of its own,
+    until they are released."""
+
+    def __init__(self, claims: dict[Job, Path]):
+        self.claims, self._lock, self._stopped = claims, threading.Lock(), threading.Event()
+        self._thread = threading.Thread(target=self._beat, name="claim-heartbeat", daemon=True)
+        self._thread.start()
+
+    def _beat(self) -> None:
+        while not self._stopped.wait(HEARTBEAT_S):
+            with self._lock:
+                for claim in self.claims.values():
+                    with contextlib.suppress(FileNotFoundError):
+                        os.utime(claim)
+
+    def release(self, job: Job) -> None:
+        with self._lock:
+            claim = self.claims.pop(job, None)
+            if claim is not None:
+                claim.unlink(missing_ok=True)
+
+    def release_all(self) -> None:
+        self._stopped.set()
+        for job in list(self.claims):
+            self.release(job)
 
 
 def run_sweep(
@@ -134,15 +172,16 @@ def run_sweep(
     check_data(jobs, settings)
     requested = set(jobs)
     outcome = Outcome()
-    todo, claims = [], []
+    claims: dict[Job, Path] = {}
     for job in plan(list(dict.fromkeys(jobs)), settings):
         claim = _claim(job, settings) if needs_run(job, settings) else None
         if claim is None:
             if job in requested:
                 outcome.skipped.append(job)
             continue
-        todo.append(job)
-        claims.append(claim)
+        claims[job] = claim
+    todo = list(claims)
+    heartbeat = _Heartbeat(claims)
     try:
         groups = stacks(todo)
         run = (
@@ -152,6 +191,7 @@ def run_sweep(
         )
         with closing(run):  # a Ctrl-C here stops the running jobs now, not when the generator is collected
             for job, result in run:
+                heartbeat.release(job)  # its result is on disk: another sweep may now retry a failure
                 log(describe(job, result, settings))
                 if job not in requested:
                     outcome.references.append(job)
@@ -160,8 +200,7 @@ def run_sweep(
                 elif job in requested:
                     outcome.ok.append(job)
     finally:
-        for claim in claims:
-            claim.unlink(missing_ok=True)
+        heartbeat.release_all()
     return outcome
 
 
