@@ -11,7 +11,7 @@ and printed. Goal on CPU: 3 seeds in at most 1.6x the time of one.
 Two numbers say how far stacking can go on this core, both from the same run:
 - ``fixed_fraction``: the share of one seed's update that did not grow with K,
   (3 - ratio_k3) / 2 if time = fixed + K * per_seed. A K = 3 ratio of 1.6 needs 0.7.
-- ``matmul_floor_k3``: three seeds' matrix-product FLOPs (``torch.utils.flop_counter``) at the
+- ``matmul_floor_k3``: three seeds' matrix-product FLOPs (``torch.utils.flop_counter``'s formulas) at the
   FLOP rate of a large single-thread sgemm measured here, over one seed's update time: the
   ratio if everything but the matrix products were free and they ran at the core's peak.
 
@@ -26,7 +26,8 @@ import time
 import numpy as np
 import pytest
 import torch
-from torch.utils.flop_counter import FlopCounterMode
+from torch.utils._python_dispatch import TorchDispatchMode
+from torch.utils.flop_counter import flop_registry
 
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.agents.registry import BUILTIN_AGENTS, REFERENCE_AGENT, resolve_agent
@@ -84,11 +85,28 @@ def update_seconds(agent_class, data: list, seeds: int) -> list[float]:
     return list(np.diff([start, *marks])[WARMUP:])
 
 
+class _MatmulFlops(TorchDispatchMode):
+    """Adds up the FLOPs of every operation torch has a formula for (matrix products). Not
+    ``FlopCounterMode``: its module tracking refuses ``autograd.grad`` (SafeDICE's penalty)."""
+
+    def __init__(self):
+        super().__init__()
+        self.total = 0
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        kwargs = kwargs or {}
+        out = func(*args, **kwargs)
+        formula = flop_registry.get(func._overloadpacket)
+        if formula is not None:
+            self.total += formula(*args, **kwargs, out_val=out)
+        return out
+
+
 def matmul_flops_per_update(agent_class, data: list) -> float:
     """Matrix-product FLOPs of one single-seed update, averaged over ``UPDATES``."""
-    with FlopCounterMode(display=False) as counter:
+    with _MatmulFlops() as counter:
         _agent(agent_class).fit_seeds(data[:1], Budget("bench", UPDATES), [0])
-    return counter.get_total_flops() / UPDATES
+    return counter.total / UPDATES
 
 
 @pytest.mark.parametrize("name", [n for n in BUILTIN_AGENTS if n != REFERENCE_AGENT])
