@@ -562,7 +562,10 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--device", choices=["cpu", "cuda"], default=None)
     demo.add_argument("--workers", type=_count(1), default=os.cpu_count() or 1)
     demo.add_argument(
-        "--seeds", type=_count(1), default=1, help="number of seeds (default 1: about 11 minutes on 2 cores)"
+        "--seeds",
+        type=_count(1),
+        default=1,
+        help="number of seeds (default 1; README, Status, gives the time it takes)",
     )
     demo.add_argument("--profile", choices=["smoke", "quick", "paper"], default="quick")
     demo.set_defaults(func=cmd_demo)
