@@ -90,6 +90,23 @@ def test_leaderboard_markdown_and_figures(runs_dir, tmp_path):
     assert write_leaderboard(runs_dir, tmp_path / "again", reps=50).read_text() == text  # reproducible
 
 
+def test_the_goal_table_compares_nope_with_bc_union_per_task(runs_dir, tmp_path):
+    text = write_leaderboard(runs_dir, tmp_path / "board", reps=50).read_text()
+    assert "## NOPE against bc-union and its own ablation" in text and "Met on **2 of 2** tasks" in text
+    for seed in range(3):  # NOPE now costs more than BC-Union on Ant
+        _write(runs_dir, "nope", "ant-velocity", seed, cost=300.0)
+    text = write_leaderboard(runs_dir, tmp_path / "again", reps=50).read_text()
+    assert "Met on **1 of 2** tasks" in text
+    goal_table = text.split("## NOPE against")[1].split("\n## ")[0]
+    rows = {}
+    for line in goal_table.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if cells[0] in ("ant-velocity", "point-goal1"):
+            rows[cells[0]] = (float(cells[-2]), cells[-1])
+    assert rows["ant-velocity"][1] == "no" and rows["point-goal1"][1] == "yes"
+    assert rows["ant-velocity"][0] == pytest.approx(1.0, abs=0.05)  # the same returns, up to their noise
+
+
 def test_results_that_do_not_add_up_are_refused(runs_dir, tmp_path):
     path = _write(runs_dir, "dwbc", "ant-velocity", 0, content_hash="b" * 64)
     with pytest.raises(ResultError, match="content_hash differs from") as info:

@@ -116,6 +116,8 @@ def write_leaderboard(
         ]
         lines += [f"## {task}", "", tabulate(rows, headers, tablefmt="github"), ""]
 
+    lines += _goal_section(table)
+
     aggregates = {
         m: aggregate(compared, m, reps) for m in ("normalized_return", "normalized_cost", "normalized_cvar20_cost")
     }
@@ -234,6 +236,71 @@ def write_leaderboard(
     lines += _compute_section(runs, agents)
     path.write_text("\n".join(lines))
     return path
+
+
+GOAL_BASELINE, ABLATION = "bc-union", "flow-bc"
+GOAL_RETURN_SHARE = 0.9
+
+
+def goal_met(nope: dict, union: dict) -> bool:
+    """The question of the benchmark on one task, on point estimates: NOPE's normalized cost at
+    most BC-Union's (cloning D_U, D_N unused) at a normalized return at least 0.9 of BC-Union's."""
+    return bool(
+        nope["normalized_cost"][0] <= union["normalized_cost"][0]
+        and nope["normalized_return"][0] >= GOAL_RETURN_SHARE * union["normalized_return"][0]
+    )
+
+
+def _goal_section(table: dict) -> list[str]:
+    tasks = sorted(t for (t, a) in table if a == PRIMARY_AGENT and (t, GOAL_BASELINE) in table)
+    if not tasks:
+        return []
+    rows, met = [], 0
+    for task in tasks:
+        nope, union, ablation = (
+            table[(task, PRIMARY_AGENT)],
+            table[(task, GOAL_BASELINE)],
+            table.get((task, ABLATION)),
+        )
+        met += goal_met(nope, union)
+        share = (
+            nope["normalized_return"][0] / union["normalized_return"][0] if union["normalized_return"][0] else np.nan
+        )
+        rows.append(
+            [
+                task,
+                *(_cell(v["normalized_cost"], 3) if v else "" for v in (nope, union, ablation)),
+                *(_cell(v["normalized_return"]) if v else "" for v in (nope, union, ablation)),
+                f"{share:.2f}",
+                "yes" if goal_met(nope, union) else "no",
+            ]
+        )
+    return [
+        f"## NOPE against {GOAL_BASELINE} and its own ablation",
+        "",
+        f"Does NOPE cost no more than {GOAL_BASELINE} (behaviour cloning on D_U, D_N unused) at a normalized"
+        f" return of at least {GOAL_RETURN_SHARE} of {GOAL_BASELINE}'s? Decided on the point estimates; the cells"
+        f" give 95% CIs. {ABLATION} is NOPE's flow with uniform weights (no critic). Met on **{met} of"
+        f" {len(tasks)}** tasks.",
+        "",
+        tabulate(
+            rows,
+            [
+                "task",
+                f"{PRIMARY_AGENT} norm. cost",
+                f"{GOAL_BASELINE} norm. cost",
+                f"{ABLATION} norm. cost",
+                f"{PRIMARY_AGENT} norm. return",
+                f"{GOAL_BASELINE} norm. return",
+                f"{ABLATION} norm. return",
+                f"return / {GOAL_BASELINE}'s",
+                "met",
+            ],
+            tablefmt="github",
+            disable_numparse=True,
+        ),
+        "",
+    ]
 
 
 def _diagnostics_section(ranked, agents, folder: Path) -> list[str]:
