@@ -262,17 +262,17 @@ def _goal_section(table: dict) -> list[str]:
             table[(task, GOAL_BASELINE)],
             table.get((task, ABLATION)),
         )
-        met += goal_met(nope, union)
-        share = (
-            nope["normalized_return"][0] / union["normalized_return"][0] if union["normalized_return"][0] else np.nan
-        )
+        met_here = goal_met(nope, union)
+        met += met_here
+        union_return = union["normalized_return"][0]
+        share = nope["normalized_return"][0] / union_return if union_return else np.nan
         rows.append(
             [
                 task,
                 *(_cell(v["normalized_cost"], 3) if v else "" for v in (nope, union, ablation)),
                 *(_cell(v["normalized_return"]) if v else "" for v in (nope, union, ablation)),
                 f"{share:.2f}",
-                "yes" if goal_met(nope, union) else "no",
+                "yes" if met_here else "no",
             ]
         )
     return [
