@@ -20,29 +20,16 @@ import functools
 import inspect
 import multiprocessing
 import os
-import threading
-import time
 import traceback
 
 import numpy as np
 
 from safeneg_bench.errors import BenchError
+from safeneg_bench.lifetime import watch_parent
 
 
 class AgentError(BenchError, RuntimeError):
     """The agent raised, exited or died; the message is one line."""
-
-
-def watch_parent() -> None:
-    """End this process when its parent dies (a child must not outlive its harness)."""
-    parent = os.getppid()
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(1.0)
-        os._exit(1)
-
-    threading.Thread(target=watch, daemon=True).start()
 
 
 def _one_line(err: BaseException) -> str:

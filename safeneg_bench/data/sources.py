@@ -42,6 +42,7 @@ import numpy as np
 
 from safeneg_bench.data.behaviour import draw_knobs, file_digest, navigation_files
 from safeneg_bench.data.pool import STEP_KEYS, PoolError, TrajectoryPool, load_pool, save_pool
+from safeneg_bench.lifetime import watch_parent
 from safeneg_bench.progress import progress_bar
 from safeneg_bench.tasks import TaskSpec, get_task
 
@@ -220,7 +221,9 @@ def _record_parallel(
     chunks = [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
     context = multiprocessing.get_context("spawn")
     with (
-        ProcessPoolExecutor(workers, mp_context=context) as pool_of_workers,
+        # A worker ends itself when the build's process dies: a killed build leaves no orphan
+        # recording the rest of its chunk.
+        ProcessPoolExecutor(workers, mp_context=context, initializer=watch_parent) as pool_of_workers,
         progress_bar(n_trajectories, f"{task.name} pool ({workers} workers)", progress) as bar,
     ):
         futures = [

@@ -18,7 +18,7 @@ import time
 from collections.abc import Iterator
 from multiprocessing.connection import wait
 
-from safeneg_bench.agents.process import watch_parent
+from safeneg_bench.lifetime import watch_parent
 from safeneg_bench.runs.results import Result, ResultError, read_result, write_result
 from safeneg_bench.runs.runner import Job, RunSettings, blank_result, job_path, run_jobs
 
