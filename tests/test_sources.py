@@ -13,6 +13,7 @@ import h5py
 import numpy as np
 import pytest
 
+from helpers import alive, descendants
 from safeneg_bench.data import load_pool
 from safeneg_bench.data.pool import PoolError, save_pool
 from safeneg_bench.data.sources import (
@@ -161,43 +162,35 @@ def test_a_parallel_build_is_the_same_pool():
     assert one.content_hash == three.content_hash
 
 
-def _workers_of(pid: int) -> list[int]:
-    children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
-    return [int(c) for c in children if b"--multiprocessing-fork" in Path(f"/proc/{c}/cmdline").read_bytes()]
-
-
-def _running(pid: int) -> bool:
-    try:  # a zombie (state Z) has ended; it waits for a reaper that may not come in a container
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
-
-
 @pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="finds the workers through /proc")
 def test_a_killed_build_leaves_no_worker_running(tmp_path):
-    env = {**os.environ, "SAFENEG_DATA_DIR": str(tmp_path), "SAFENEG_POOL_WORKERS": "2"}
-    command = [sys.executable, "-m", "safeneg_bench.cli", "data", "build", "--task", "walker2d-velocity"]
     build = subprocess.Popen(
-        [*command, "--source", "gait", "--trajectories", "100000"],  # minutes of recording
-        env=env,
+        [sys.executable, "-m", "safeneg_bench.cli", "data", "build", "--task", "walker2d-velocity"]
+        + ["--source", "gait", "--trajectories", "100000"],  # minutes of recording
+        env={**os.environ, "SAFENEG_DATA_DIR": str(tmp_path), "SAFENEG_POOL_WORKERS": "2"},
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
     try:
         deadline = time.monotonic() + 120
-        while len(workers := _workers_of(build.pid)) < 2 and time.monotonic() < deadline:
+        while len(_workers(build.pid)) < 2 and time.monotonic() < deadline:
             time.sleep(0.2)
-        assert len(workers) == 2, "the build never started its two workers"
+        assert len(_workers(build.pid)) == 2, "the build never started its two workers"
         time.sleep(2)  # they are recording their chunks
+        started = descendants(build.pid)  # the workers and multiprocessing's resource tracker
     finally:
         build.kill()  # SIGKILL: the build runs no clean-up of its own
         build.wait()
     deadline = time.monotonic() + 10
-    while any(_running(w) for w in workers) and time.monotonic() < deadline:
+    while any(alive(pid) for pid in started) and time.monotonic() < deadline:
         time.sleep(0.2)
-    survivors = [w for w in workers if _running(w)]
-    for worker in survivors:  # a failing run leaves no orphan behind either
-        os.kill(worker, signal.SIGKILL)
-    assert not survivors, "a worker outlived its killed build"
+    survivors = [pid for pid in started if alive(pid)]
+    for pid in survivors:  # a failing run leaves no orphan behind either
+        os.kill(pid, signal.SIGKILL)
+    assert not survivors, "a process of the killed build outlived it"
     assert not list(tmp_path.rglob("*.hdf5"))
+
+
+def _workers(pid: int) -> list[int]:
+    return [p for p in descendants(pid) if b"--multiprocessing-fork" in Path(f"/proc/{p}/cmdline").read_bytes()]

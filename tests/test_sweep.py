@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from helpers import TINY
+from helpers import TINY, alive, descendants
 from safeneg_bench.data import SplitConfig
 from safeneg_bench.runs import sweep as sweep_module
 from safeneg_bench.runs.ablations import ABLATIONS, ablation_splits
@@ -46,27 +46,6 @@ def test_two_workers_give_the_same_results_as_one(tmp_path):
 
 
 @pytest.mark.slow
-def _descendants(pid: int) -> list[int]:
-    table = subprocess.run(["ps", "-eo", "pid=,ppid="], capture_output=True, text=True).stdout.split()
-    children: dict[int, list[int]] = {}
-    for child, parent in zip(map(int, table[::2]), map(int, table[1::2])):
-        children.setdefault(parent, []).append(child)
-    found, todo = [], [pid]
-    while todo:
-        for child in children.get(todo.pop(), []):
-            found.append(child)
-            todo.append(child)
-    return found
-
-
-def _alive(pid: int) -> bool:
-    """Running (a zombie, ended but not yet reaped, counts as gone)."""
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
 def test_sigkilled_sweep_resumes_with_every_job_done_once(tmp_path):
     out = tmp_path / "runs"
     command = [
@@ -91,14 +70,14 @@ def test_sigkilled_sweep_resumes_with_every_job_done_once(tmp_path):
     while not list(out.rglob("seed*.json")) and time.time() < deadline and sweep.poll() is None:
         time.sleep(0.05)
     time.sleep(0.5)  # let the workers be in the middle of something
-    workers = _descendants(sweep.pid)  # job processes (groups of their own) and their agents
+    workers = descendants(sweep.pid)  # job processes (groups of their own) and their agents
     assert workers
     os.killpg(sweep.pid, signal.SIGKILL)  # the sweep's group: the driver, not the job groups
     sweep.wait()
     deadline = time.time() + 15
-    while [pid for pid in workers if _alive(pid)] and time.time() < deadline:
+    while [pid for pid in workers if alive(pid)] and time.time() < deadline:
         time.sleep(0.2)
-    assert not [pid for pid in workers if _alive(pid)], "job processes outlived their sweep"
+    assert not [pid for pid in workers if alive(pid)], "job processes outlived their sweep"
     before = {p: p.stat().st_mtime_ns for p in out.rglob("seed*.json")}
     assert before, "the sweep was killed before it finished any job; the test needs one"
 
