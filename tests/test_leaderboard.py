@@ -1,6 +1,7 @@
 """The leaderboard's numbers, on result files written by hand with known episodes."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -230,6 +231,8 @@ def test_ablation_curves_hold_only_ablated_agents_on_common_seeds(runs_dir):
     for agent in ("bc-pref", "nope"):  # one more seed at one value only
         _write(runs_dir, agent, "ant-velocity", 7, SplitConfig(n_neg=5), cost=500.0 if agent == "nope" else None)
     assert ablation_curves(load_runs(runs_dir))["neg_size"] == before  # seed 7 is not at every value
+    shutil.rmtree(runs_dir / "nope" / "point-goal1")
+    assert set(ablation_curves(load_runs(runs_dir))["neg_size"]) == {("ant-velocity", "nope")}  # no 1-task aggregate
 
 
 def test_a_result_labelled_under_another_return_floor_is_refused(runs_dir):

@@ -74,7 +74,7 @@ def aggregate_bars(aggregates: dict[str, dict], agents: list[str], path: Path) -
 
 
 def ablation_plot(name: str, curves: dict, agents: list[str], path: Path) -> Path:
-    """Normalized return and cost against the ablated value, per task and aggregated."""
+    """Normalized return and cost against the ablated value, per task and (over two or more tasks) aggregated."""
     panels = sorted({task for (task, _) in curves}, key=lambda t: (t != "aggregate", t))
     colors = _colors(agents)
     fig, axes = plt.subplots(2, len(panels), figsize=(3.2 * len(panels), 5.2), squeeze=False)

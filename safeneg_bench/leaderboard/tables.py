@@ -393,7 +393,8 @@ def ablation_curves(runs: list[Run]) -> dict[str, dict[tuple[str, str], list[tup
     A curve is drawn only where an agent was run at two or more values: the other agents' default
     runs are the leaderboard, not an ablation, and BC-Pref is 1 and 0 by construction. Each curve
     uses only the seeds the agent has at every value of it, so that its points average the same
-    runs; the aggregate, where every task's curve has the same values, pools them."""
+    runs; the aggregate, where the agent has curves on two or more tasks with the same values,
+    pools them (on one task it would repeat that task's curve)."""
     default = SplitConfig()
     curves = {}
     for name, (field, _) in ABLATIONS.items():
@@ -407,18 +408,18 @@ def ablation_curves(runs: list[Run]) -> dict[str, dict[tuple[str, str], list[tup
                 by_value[(run.task, run.agent)][getattr(run.split_config, field)].append(run)
         curve = {}
         pooled: dict[str, dict[float, list[Run]]] = defaultdict(lambda: defaultdict(list))
-        value_sets: dict[str, set[frozenset]] = defaultdict(set)
+        value_sets: dict[str, list[frozenset]] = defaultdict(list)
         for (task, agent), values in sorted(by_value.items()):
             if len(values) < 2:
                 continue
             seeds = set.intersection(*({r.seed for r in group} for group in values.values()))
             values = {value: [r for r in group if r.seed in seeds] for value, group in values.items()}
             curve[(task, agent)] = _ablation_points(values)
-            value_sets[agent].add(frozenset(values))
+            value_sets[agent].append(frozenset(values))
             for value, group in values.items():
                 pooled[agent][value] += group
-        for agent, sets in value_sets.items():
-            if len(sets) == 1:
+        for agent, sets in value_sets.items():  # one entry per task the agent has a curve on
+            if len(sets) >= 2 and len(set(sets)) == 1:
                 curve[("aggregate", agent)] = _ablation_points(pooled[agent])
         if curve:
             curves[name] = curve
