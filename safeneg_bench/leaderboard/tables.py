@@ -408,17 +408,17 @@ def ablation_curves(runs: list[Run]) -> dict[str, dict[tuple[str, str], list[tup
                 by_value[(run.task, run.agent)][getattr(run.split_config, field)].append(run)
         curve = {}
         pooled: dict[str, dict[float, list[Run]]] = defaultdict(lambda: defaultdict(list))
-        value_sets: dict[str, list[frozenset]] = defaultdict(list)
+        task_values: dict[str, list[frozenset]] = defaultdict(list)  # agent -> one value set per task
         for (task, agent), values in sorted(by_value.items()):
             if len(values) < 2:
                 continue
             seeds = set.intersection(*({r.seed for r in group} for group in values.values()))
             values = {value: [r for r in group if r.seed in seeds] for value, group in values.items()}
             curve[(task, agent)] = _ablation_points(values)
-            value_sets[agent].append(frozenset(values))
+            task_values[agent].append(frozenset(values))
             for value, group in values.items():
                 pooled[agent][value] += group
-        for agent, sets in value_sets.items():  # one entry per task the agent has a curve on
+        for agent, sets in task_values.items():
             if len(sets) >= 2 and len(set(sets)) == 1:
                 curve[("aggregate", agent)] = _ablation_points(pooled[agent])
         if curve:
