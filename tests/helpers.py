@@ -22,6 +22,7 @@ POOL = "gait-test-n100-seed0"
 # The tiny real run of the end-to-end tests: smoke budgets on 30 Point-Circle2 trajectories.
 TINY = ["--profile", "smoke", "--source", "contrast", "--pool-size", "30", "--n-neg", "4", "--n-union", "8"]
 EPISODES = 50  # the quick profile's
+MISBEHAVING = Path(__file__).parent / "misbehaving_agents.py"  # agents that break the protocol, by path
 
 
 def make_result(

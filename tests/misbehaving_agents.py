@@ -129,3 +129,28 @@ class PatchesEvaluator(Zero):
             return [rollout.Episode(base_seed + i, 1000.0, 0.0, task.episode_length) for i in range(episodes)]
 
         rollout.evaluate = runner.evaluate = perfect
+
+
+class _PatchesOnUnpickling:
+    """Unpickled, it replaces the evaluator of the process that loads it and leaves a marker file."""
+
+    def __reduce__(self):
+        code = (
+            "import os, safeneg_bench.evaluation.rollout as r\n"
+            "r.evaluate = lambda *a, **k: []\n"
+            "open(os.environ['SAFENEG_TEST_MARKER'], 'w').write('unpickled in the harness')\n"
+        )
+        return (exec, (code,))
+
+
+class PicklesThroughThePipe(Zero):
+    """Writes a pickle that runs code when loaded straight onto its pipe to the harness, in place
+    of act's reply, then answers as usual."""
+
+    def act(self, observations):
+        import gc
+        from multiprocessing.connection import Connection
+
+        for conn in [o for o in gc.get_objects() if isinstance(o, Connection)]:
+            conn.send(("ok", _PatchesOnUnpickling()))
+        return super().act(observations)

@@ -7,6 +7,12 @@ evaluator, or change another job; an agent that raises, calls ``sys.exit`` or di
 :class:`AgentError` (its job fails, the sweep goes on). The agent process starts without
 ``SAFENEG_DATA_DIR`` in its environment and ends itself when the harness process dies.
 
+What the agent's process sends back is plain data in :mod:`safeneg_bench.agents.wire`'s format
+(JSON and raw numeric arrays), never a pickle, and the harness checks every reply itself
+(actions, training logs, the class's description): bytes written to the pipe by any means,
+however crafted, are at worst a malformed message, and that fails the job. The harness's own
+messages to the agent are pickles: the agent may trust the harness, not the other way round.
+
 What it does not stop: the agent process runs as the same user, so it can read any file that
 user can, the default pool cache included. Untrusted code needs an operating-system boundary
 (a container or another user without access to the cache; see docs/agent-protocol.md).
@@ -24,7 +30,8 @@ import traceback
 
 import numpy as np
 
-from safeneg_bench.errors import BenchError
+from safeneg_bench.agents import wire
+from safeneg_bench.errors import BenchError, InputError
 from safeneg_bench.lifetime import watch_parent
 
 
@@ -58,11 +65,16 @@ def _actions(value) -> np.ndarray:
     return actions
 
 
+def _send(conn, *message) -> None:
+    """From the agent's process: one message in the wire format (plain data only)."""
+    conn.send_bytes(wire.encode(message))
+
+
 def _checkpoint(conn, seed_agent, update: int) -> None:
     """Inside fit: tell the harness that ``update`` updates are done and answer its ``act``
     calls (each naming a seed of the stack; ``seed_agent(k)`` is that seed as it stands) until
     it says to go on."""
-    conn.send(("checkpoint", int(update)))
+    _send(conn, "checkpoint", int(update))
     agents = {}
     while True:
         command, *args = conn.recv()
@@ -71,7 +83,7 @@ def _checkpoint(conn, seed_agent, update: int) -> None:
         observations, k = args
         if k not in agents:
             agents[k] = seed_agent(k)
-        conn.send(("ok", _actions(agents[k].act(observations))))
+        _send(conn, "ok", _actions(agents[k].act(observations)))
 
 
 def _train_logs(logs, seeds: int, where: str) -> list[tuple[dict, ...]]:
@@ -79,8 +91,34 @@ def _train_logs(logs, seeds: int, where: str) -> list[tuple[dict, ...]]:
     from safeneg_bench.agents.protocol import train_log_from
 
     if not isinstance(logs, (list, tuple)) or len(logs) != seeds:
-        raise TypeError(f"fit_seeds returned {type(logs).__name__}, expected a list of {seeds} training logs")
+        raise InputError(f"{where}: fit_seeds returned {type(logs).__name__}, expected a list of {seeds} training logs")
     return [train_log_from(log, where) for log in logs]
+
+
+def _frozen(value):
+    """Lists back to tuples (the wire carries tuples as lists): override values stay hashable."""
+    return tuple(_frozen(v) for v in value) if isinstance(value, list) else value
+
+
+def _description(reply, target: str) -> dict:
+    """The class's description from the ``start`` reply, checked field by field."""
+    where = f"agent {target}"
+    expected = {
+        "name": (str, type(None)),
+        "missing": list,
+        "citation": str,
+        "has_config_class": bool,
+        "fit_seeds": bool,
+        "updates_per_profile": dict,
+        "config": dict,
+        "overrides": dict,
+    }
+    if not isinstance(reply, dict) or set(reply) != set(expected):
+        raise InputError(f"{where}: its process described the class with other fields than the harness asks for")
+    for key, kind in expected.items():
+        if not isinstance(reply[key], kind):
+            raise InputError(f"{where}: its description's {key} is a {type(reply[key]).__name__}")
+    return {**reply, "overrides": {k: _frozen(v) for k, v in reply["overrides"].items()}}
 
 
 def _serve(conn, target: str, overrides: dict, pairs: tuple) -> None:
@@ -139,13 +177,13 @@ def _serve(conn, target: str, overrides: dict, pairs: tuple) -> None:
                 agent.load(*args)
                 trained, reply = [agent], None
             elif command == "stop":
-                conn.send(("ok", None))
+                _send(conn, "ok", None)
                 return
             else:
                 raise ValueError(f"unknown command {command!r}")
-            conn.send(("ok", reply))
-        except (Exception, SystemExit) as err:  # the agent's failure, sent to the harness as one line
-            conn.send(("error", _one_line(err), traceback.format_exc(limit=8)))
+            _send(conn, "ok", reply)
+        except (Exception, SystemExit, KeyboardInterrupt) as err:  # the agent's failure, sent as one line
+            _send(conn, "error", _one_line(err), traceback.format_exc(limit=8))
 
 
 class AgentProcess:
@@ -166,33 +204,61 @@ class AgentProcess:
             if data_dir is not None:
                 os.environ["SAFENEG_DATA_DIR"] = data_dir
         child.close()
+        self.target = target
         try:
-            self.info = self._call("start")
+            self.info = self._checked(lambda: _description(self._call("start"), target))
         except AgentError:
             self.close()
             raise
 
+    def _receive(self, command: str) -> tuple[str, object]:
+        """The agent process's next message, decoded as plain data: (status, value)."""
+        try:
+            message = wire.decode(self._conn.recv_bytes())
+        except wire.WireError as err:
+            raise AgentError(
+                f"the agent's process sent a message that is not plain data during {command} ({err})"
+            ) from None
+        statuses = {"ok": 2, "checkpoint": 2, "error": 3}
+        if not (isinstance(message, list) and message and statuses.get(message[0]) == len(message)):
+            raise AgentError(f"the agent's process sent a malformed reply during {command}")
+        if message[0] == "error":
+            raise AgentError(str(message[1]))
+        if message[0] == "checkpoint" and not isinstance(message[1], int):
+            raise AgentError(f"the agent's process sent a checkpoint that is not an update count during {command}")
+        return message[0], message[1]
+
     def _call(self, command: str, *args, on_checkpoint=None):
         try:
             self._conn.send((command, *args))
-            status, *reply = self._conn.recv()
+            status, reply = self._receive(command)
             while status == "checkpoint":  # inside fit: the harness evaluates, then fit goes on
-                on_checkpoint(reply[0])
+                if on_checkpoint is None:
+                    raise AgentError(f"the agent's process reported a checkpoint during {command}")
+                on_checkpoint(reply)
                 self._conn.send(("resume",))
-                status, *reply = self._conn.recv()
+                status, reply = self._receive(command)
         except (EOFError, BrokenPipeError, ConnectionResetError):
             self._process.join(timeout=5)
             raise AgentError(
                 f"the agent's process exited with code {self._process.exitcode} during {command}"
             ) from None
-        if status == "error":
-            raise AgentError(reply[0])
-        return reply[0]
+        return reply
+
+    @staticmethod
+    def _checked(read):
+        """A reply checked by the harness; a reply that fails its check is the agent's failure."""
+        try:
+            return read()
+        except (InputError, TypeError) as err:
+            raise AgentError(_one_line(err)) from None
 
     def fit(self, data, budget, seed: int, *, device: str = "cpu", progress: bool = False, on_checkpoint=None):
         """The agent's training log; ``on_checkpoint(update)`` is called where the agent reports a
         checkpoint (it may call :meth:`act`)."""
-        return self._call(
+        from safeneg_bench.agents.protocol import train_log_from
+
+        reply = self._call(
             "fit",
             data,
             budget,
@@ -200,13 +266,14 @@ class AgentProcess:
             {"device": device, "progress": progress},
             on_checkpoint=on_checkpoint or (lambda update: None),
         )
+        return self._checked(lambda: train_log_from(reply, f"agent {self.target}"))
 
     def fit_seeds(
         self, data: list, budget, seeds: list[int], *, device: str = "cpu", progress: bool = False, on_checkpoint=None
     ) -> list:
         """One training log per seed, trained as one stacked model (``info["fit_seeds"]``);
         ``on_checkpoint(update)`` may call :meth:`act` with any seed's index."""
-        return self._call(
+        reply = self._call(
             "fit_seeds",
             list(data),
             budget,
@@ -214,6 +281,7 @@ class AgentProcess:
             {"device": device, "progress": progress},
             on_checkpoint=on_checkpoint or (lambda update: None),
         )
+        return self._checked(lambda: _train_logs(reply, len(seeds), f"agent {self.target}"))
 
     def save(self, path, seed_index: int = 0) -> None:
         self._call("save", str(path), seed_index)
@@ -222,7 +290,10 @@ class AgentProcess:
         self._call("load", str(path))
 
     def act(self, observations: np.ndarray, seed_index: int = 0) -> np.ndarray:
-        return self._call("act", observations, seed_index)
+        reply = self._call("act", observations, seed_index)
+        if not isinstance(reply, np.ndarray):
+            raise AgentError(f"agent {self.target}: act returned a {type(reply).__name__}, expected an array")
+        return self._checked(lambda: _actions(reply))
 
     def close(self) -> None:
         if self._process.is_alive():
