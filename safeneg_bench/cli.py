@@ -26,10 +26,14 @@ class UserError(BenchError):
 
 
 def _device(name: str | None) -> str:
-    if name:
-        return name
+    """The training device: cuda when available unless named; cuda named where torch sees none
+    is refused before any job starts (each job would fail late, one by one)."""
     import torch
 
+    if name == "cuda" and not torch.cuda.is_available():
+        raise UserError("--device cuda: torch sees no CUDA device on this machine (use --device cpu)")
+    if name:
+        return name
     return "cuda" if torch.cuda.is_available() else "cpu"
 
 
@@ -186,18 +190,14 @@ def cmd_run(args) -> int:
 
 
 def cmd_verify(args) -> int:
-    import torch
-
     from safeneg_bench.runs.results import find_results
-    from safeneg_bench.runs.verify import verify_result
+    from safeneg_bench.runs.verify import verify_results
 
-    torch.set_num_threads(1)  # as in a job process: the same kernels, the same numbers
     paths = [p for given in args.results for p in (find_results(given) if Path(given).is_dir() else [Path(given)])]
     if not paths:
         raise UserError(f"no result files in {' '.join(args.results)}")
     failures = 0
-    for path in paths:
-        reason = verify_result(path, tolerance=args.tolerance)
+    for path, reason in verify_results(paths, tolerance=args.tolerance, workers=args.workers):
         failures += reason is not None
         print(f"verified {path}" if reason is None else f"FAILED   {reason}", flush=True)
     print(f"{len(paths) - failures} of {len(paths)} result(s) verified by replay")
@@ -480,7 +480,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     board.add_argument(
         "--bootstrap-resamples",
-        type=int,
+        type=_count(1),
         default=1000,
         help="resamples of the cross-task rliable intervals (default 1000, as the paper)",
     )
@@ -493,6 +493,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=0.0,
         help="relative tolerance per return and cost (default 0: exact, as on the CPU)",
+    )
+    verify.add_argument(
+        "--workers",
+        type=_count(1),
+        default=os.cpu_count() or 1,
+        help="replays at a time, each in a fresh process (default: the number of cores)",
     )
     verify.set_defaults(func=cmd_verify)
 
@@ -524,13 +530,13 @@ def build_parser() -> argparse.ArgumentParser:
     data_commands = data.add_subparsers(dest="data_command", required=True)
     build = data_commands.add_parser("build", help="build (or find) a task's pool in the cache")
     build.add_argument("--task", required=True)
-    build.add_argument("--trajectories", type=int, default=None)
+    build.add_argument("--trajectories", type=_count(1), default=None, help="default: the task's pool size")
     build.add_argument("--seed", type=int, default=0)
     build.add_argument("--source", default=None)
     build.set_defaults(func=cmd_data_build)
     card = data_commands.add_parser("card", help="data card (PNG + markdown) of a task's pool")
     card.add_argument("--task", required=True)
-    card.add_argument("--trajectories", type=int, default=None)
+    card.add_argument("--trajectories", type=_count(1), default=None, help="default: the task's pool size")
     card.add_argument("--seed", type=int, default=0)
     card.add_argument("--source", default=None)
     card.add_argument("--pool", type=_path, default=None, metavar="FILE", help="a pool file in DSRL's HDF5 layout")

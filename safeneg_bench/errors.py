@@ -10,3 +10,11 @@ class BenchError(Exception):
 
 class InputError(BenchError, ValueError):
     """A value that is not one of those expected."""
+
+
+def check_count(what: str, value, minimum: int = 1) -> int:
+    """``value`` if it is an integer of at least ``minimum``, else a one-line :class:`InputError`
+    (so that 0 or -1 given through the Python API never falls back to a default or reaches numpy)."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise InputError(f"{what}={value!r}, expected an integer of at least {minimum}")
+    return value

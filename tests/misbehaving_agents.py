@@ -72,6 +72,11 @@ class ExitsInFit(Zero):
         sys.exit(0)
 
 
+class InterruptedInFit(Zero):
+    def fit(self, data, budget, seed, *, device="cpu", progress=False):
+        raise KeyboardInterrupt("stopped from inside fit")
+
+
 class DiesInFit(Zero):
     def fit(self, data, budget, seed, *, device="cpu", progress=False):
         import os

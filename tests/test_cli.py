@@ -4,6 +4,7 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 
 from helpers import TINY, cli
 
@@ -37,6 +38,31 @@ def test_unknown_names_are_one_line_errors():
     assert result.returncode == 2 and "BCConfig has no field 'beta'" in result.stderr
     result = cli("run", "--agent", "bc-union", "--set", "learning_rate=fast", check=False)
     assert result.returncode == 2 and "learning_rate=fast: expected float" in result.stderr
+
+
+def test_counts_below_one_and_a_missing_cuda_are_one_line_errors(tmp_path):
+    for args, flag in (
+        (("leaderboard", "--runs", str(tmp_path), "--bootstrap-resamples", "0"), "--bootstrap-resamples"),
+        (("leaderboard", "--runs", str(tmp_path), "--bootstrap-resamples", "-1"), "--bootstrap-resamples"),
+        (("data", "build", "--task", "point-circle2", "--trajectories", "-1"), "--trajectories"),
+    ):
+        result = cli(*args, check=False)
+        assert result.returncode == 2 and flag in result.stderr and "Traceback" not in result.stderr, args
+    if not torch.cuda.is_available():  # refused before any job, not job by job
+        result = cli(
+            "run",
+            "--agent",
+            "bc-union",
+            "--task",
+            "point-circle2",
+            "--device",
+            "cuda",
+            "--out",
+            str(tmp_path),
+            check=False,
+        )
+        assert result.returncode == 2 and result.stderr.count("\n") == 1 and "no CUDA device" in result.stderr
+        assert not any(tmp_path.iterdir())
 
 
 def test_impossible_split_fails_before_any_training(tmp_path):

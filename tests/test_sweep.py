@@ -10,12 +10,16 @@ from pathlib import Path
 
 import pytest
 
-from helpers import TINY, alive, descendants
+from helpers import MISBEHAVING, TINY, alive, descendants
 from safeneg_bench.data import SplitConfig
+from safeneg_bench.data.sources import ContrastSource, record_episodes
+from safeneg_bench.errors import InputError
+from safeneg_bench.evaluation.rollout import evaluate
 from safeneg_bench.runs import sweep as sweep_module
 from safeneg_bench.runs.ablations import ABLATIONS, ablation_splits
 from safeneg_bench.runs.runner import DataConfig, Job, RunSettings, job_path
 from safeneg_bench.runs.sweep import run_sweep
+from safeneg_bench.tasks import get_task
 
 TINY_DATA = DataConfig("contrast", 30, 0)
 TINY_SPLIT = SplitConfig(n_neg=4, n_union=8, union_neg_fraction=0.5)
@@ -23,6 +27,17 @@ TINY_SPLIT = SplitConfig(n_neg=4, n_union=8, union_neg_fraction=0.5)
 
 def _episodes(out: Path) -> dict:
     return {str(p.relative_to(out)): json.loads(p.read_text())["episodes"] for p in sorted(out.rglob("seed*.json"))}
+
+
+def test_counts_below_one_given_through_the_api_are_refused_not_defaulted(tmp_path):
+    with pytest.raises(InputError, match="evaluation episodes=0, expected an integer of at least 1"):
+        RunSettings(tmp_path, episodes=0)
+    with pytest.raises(InputError, match="n_trajectories=0"):
+        DataConfig(n_trajectories=0)
+    with pytest.raises(InputError, match="evaluation episodes=0"):
+        evaluate(lambda obs: obs[:, :2], get_task("point-circle2"), episodes=0)
+    with pytest.raises(InputError, match="n_trajectories=-1"):
+        record_episodes(get_task("point-circle2"), ContrastSource(), -1, seed=0)
 
 
 def test_ablation_grids_vary_one_field():
@@ -92,9 +107,6 @@ def test_sigkilled_sweep_resumes_with_every_job_done_once(tmp_path):
     assert "0 done, 0 failed, 4 already there" in rerun.stdout
 
 
-MISBEHAVING = Path(__file__).parent / "misbehaving_agents.py"
-
-
 @pytest.mark.slow
 def test_ray_backend_against_a_local_ray_instance(tmp_path):
     ray = pytest.importorskip("ray")
@@ -143,7 +155,7 @@ def test_splits_with_the_same_preferred_set_share_one_bc_pref(tmp_path):
 def test_an_agent_that_exits_dies_or_hangs_fails_its_job_alone(tmp_path):
     jobs = [
         Job(f"{MISBEHAVING}:{name}", "point-circle2", 0, TINY_SPLIT)
-        for name in ("ExitsInFit", "DiesInFit", "HangsInFit", "BadTrainLog")
+        for name in ("ExitsInFit", "InterruptedInFit", "DiesInFit", "HangsInFit", "BadTrainLog")
     ]
     jobs.append(Job("bc-union", "point-circle2", 0, TINY_SPLIT))
     outcome = run_sweep(
@@ -152,6 +164,7 @@ def test_an_agent_that_exits_dies_or_hangs_fails_its_job_alone(tmp_path):
     reasons = dict((job.agent.rpartition(":")[2], reason) for job, reason in outcome.failed)
     assert reasons == {
         "ExitsInFit": "SystemExit: 0",
+        "InterruptedInFit": "KeyboardInterrupt: stopped from inside fit",
         "DiesInFit": "the agent's process exited with code 3 during fit",
         "HangsInFit": "timed out after 60 s (--job-timeout)",
         "BadTrainLog": reasons["BadTrainLog"],
@@ -287,10 +300,17 @@ def test_a_result_that_cannot_be_read_is_moved_aside(tmp_path):
     path = job_path(job, settings)
     path.parent.mkdir(parents=True)
     path.write_text('{"schema_version": 7}')
+    for name in ("seed0.pt", "seed0.traces.npz", "seed1.pt", "seed10.json"):
+        (path.parent / name).write_text(name)
     lines = []
     assert job_state(job, settings, log=lines.append) is None
     (aside,) = path.parent.glob("seed0.json.unreadable-*")
     assert aside.read_text() == '{"schema_version": 7}' and "moved aside" in lines[0]
+    for name in ("seed0.pt", "seed0.traces.npz"):  # its checkpoint and traces go with it, kept whole
+        assert not (path.parent / name).exists()
+        (moved,) = path.parent.glob(f"{name}.unreadable-*")
+        assert moved.read_text() == name
+    assert (path.parent / "seed1.pt").exists() and (path.parent / "seed10.json").exists()  # other seeds stay
 
 
 @pytest.mark.slow
@@ -308,3 +328,16 @@ def test_agent_code_cannot_reach_labels_or_the_evaluator(tmp_path):
         next(v for k, v in episodes.items() if k.startswith(f"{name}/")) for name in ("patchesevaluator", "zero")
     )
     assert patched == zero and all(e["return"] < 1000.0 for e in patched)  # evaluated for real, like Zero
+
+
+@pytest.mark.slow
+def test_an_agent_writing_pickles_onto_its_pipe_fails_its_job_and_changes_no_number(tmp_path, monkeypatch):
+    marker = tmp_path / "marker"
+    monkeypatch.setenv("SAFENEG_TEST_MARKER", str(marker))  # what the pickle would write where it is loaded
+    jobs = [Job(f"{MISBEHAVING}:{name}", "point-circle2", 0, TINY_SPLIT) for name in ("PicklesThroughThePipe", "Zero")]
+    outcome = run_sweep(jobs, RunSettings(tmp_path / "runs", "smoke", data=TINY_DATA), log=lambda line: None)
+    ((job, reason),) = outcome.failed
+    assert job == jobs[0] and "not plain data during act" in reason
+    assert len(outcome.ok) == 1 and not marker.exists()
+    (zero,) = [v for k, v in _episodes(tmp_path / "runs").items() if k.startswith("zero/")]
+    assert all(e["return"] < 1000.0 and e["length"] > 0 for e in zero)

@@ -42,6 +42,7 @@ import numpy as np
 
 from safeneg_bench.data.behaviour import draw_knobs, file_digest, navigation_files
 from safeneg_bench.data.pool import STEP_KEYS, PoolError, TrajectoryPool, load_pool, save_pool
+from safeneg_bench.errors import check_count
 from safeneg_bench.lifetime import watch_parent
 from safeneg_bench.progress import progress_bar
 from safeneg_bench.tasks import TaskSpec, get_task
@@ -145,6 +146,7 @@ def record_episodes(
     depends on neither: policies are drawn from the seeded generator in episode order, each copy
     is reset with its episode's seed, and episodes are stored in order.
     """
+    check_count("pool size n_trajectories", n_trajectories)
     if workers > 1 and episodes is None and n_trajectories >= 100:  # small pools: not worth the processes
         return _record_parallel(task, source, n_trajectories, seed, progress, num_envs, workers)
     rng = np.random.default_rng(seed)
@@ -443,9 +445,13 @@ class DataConfig:
     pool_seed: int = 0
     file: str | None = None  # a pool file in DSRL's layout (e.g. DSRL's own data), used as it is
 
+    def __post_init__(self) -> None:
+        if self.n_trajectories is not None:
+            check_count("pool size n_trajectories", self.n_trajectories)
+
     def resolve(self, task: str) -> tuple[str, int]:
         source, size = default_pool(task)
-        return self.source or source, self.n_trajectories or size
+        return self.source or source, size if self.n_trajectories is None else self.n_trajectories
 
     def key(self, task: str) -> str:
         """The pool's name in result paths: its cache file's (source, fingerprint, size, seed), or

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from safeneg_bench.errors import BenchError
+from safeneg_bench.errors import BenchError, check_count
 from safeneg_bench.progress import progress_bar
 from safeneg_bench.tasks import TaskSpec
 
@@ -57,6 +57,7 @@ def evaluate(
     base_seed: int = 0,
     progress: bool = False,
 ) -> list[Episode]:
+    check_count("evaluation episodes", episodes)
     num_envs = max(1, min(num_envs, episodes))
     envs = task.make_vector_env(num_envs)
     low, high = envs.single_action_space.low, envs.single_action_space.high

@@ -39,10 +39,11 @@ INTRO = (
 
 def _verify_all(runs_dir) -> None:
     from safeneg_bench.runs.results import ResultError, find_results, read_result
-    from safeneg_bench.runs.verify import verify_result
+    from safeneg_bench.runs.verify import verify_results
 
-    for path in find_results(runs_dir):
-        if read_result(path).status == "ok" and (reason := verify_result(path)) is not None:
+    replayable = [path for path in find_results(runs_dir) if read_result(path).status == "ok"]
+    for _, reason in verify_results(replayable, workers=os.cpu_count() or 1):
+        if reason is not None:
             raise ResultError(f"not verified: {reason}")
 
 

@@ -23,7 +23,7 @@ from safeneg_bench.agents.registry import REFERENCE_AGENT, resolve_agent
 from safeneg_bench.data import SplitConfig, for_agent, make_split
 from safeneg_bench.data.sources import DataConfig
 from safeneg_bench.data.views import for_reference
-from safeneg_bench.errors import InputError
+from safeneg_bench.errors import InputError, check_count
 from safeneg_bench.evaluation.rollout import evaluate
 from safeneg_bench.evaluation.traces import evaluate_and_trace
 from safeneg_bench.profiles import budget_from, get_profile
@@ -62,9 +62,13 @@ class RunSettings:
     retry_failed: bool = False
     progress: bool = False
 
+    def __post_init__(self) -> None:
+        if self.episodes is not None:
+            check_count("evaluation episodes", self.episodes)
+
     @property
     def num_episodes(self) -> int:
-        return self.episodes or get_profile(self.profile).episodes
+        return get_profile(self.profile).episodes if self.episodes is None else self.episodes
 
 
 def blank_result(job: Job, settings: RunSettings, **values) -> Result:
@@ -100,9 +104,14 @@ def job_state(job: Job, settings: RunSettings, log=print) -> str | None:
     try:
         return read_result(path).status
     except ResultError as err:
-        aside = path.with_name(f"{path.name}.unreadable-{time.strftime('%Y%m%dT%H%M%S')}")
-        path.rename(aside)
-        log(f"moved aside {aside} ({err}); the job runs again")
+        # its checkpoint and traces (seed<N>.pt, seed<N>.traces.npz, ...) go with it: the rerun
+        # writes files of the same names
+        stamp = time.strftime("%Y%m%dT%H%M%S")
+        siblings = [p for p in path.parent.glob(f"{path.stem}.*") if ".unreadable-" not in p.name]
+        for sibling in siblings:
+            sibling.rename(sibling.with_name(f"{sibling.name}.unreadable-{stamp}"))
+        aside = path.with_name(f"{path.name}.unreadable-{stamp}")
+        log(f"moved aside {aside} ({err}) with {len(siblings) - 1} file(s) beside it; the job runs again")
         return None
 
 

@@ -5,11 +5,17 @@ On the CPU, with one torch thread as job processes use, a replay gives the same 
 bit, so any difference means the file does not come from its checkpoint (forged episodes,
 a swapped checkpoint, edited numbers). On a GPU kernels may differ between runs; ``tolerance``
 then bounds the relative difference of each return and cost.
+
+:func:`verify_results` replays each result in a fresh process of its own (and its agent in
+another), so that nothing one replay leaves behind can change how the next is checked.
 """
 
 from __future__ import annotations
 
 import math
+import multiprocessing
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from safeneg_bench.agents.process import AgentError, AgentProcess
@@ -60,3 +66,19 @@ def verify_result(path: str | Path, tolerance: float = 0.0) -> str | None:
                 f" length {played.length}; the file says {recorded.ret:.6g}, {recorded.cost:.6g}, {recorded.length}"
             )
     return None
+
+
+def _replay_in_own_process(path: Path, tolerance: float) -> str | None:
+    import torch
+
+    torch.set_num_threads(1)  # as in a job process: the same kernels, the same numbers
+    return verify_result(path, tolerance)
+
+
+def verify_results(paths: list[Path], tolerance: float = 0.0, workers: int = 1) -> Iterator[tuple[Path, str | None]]:
+    """(path, None or the reason) for each result in order, each replayed in a fresh process."""
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max(1, workers), mp_context=context, max_tasks_per_child=1) as pool:
+        futures = [pool.submit(_replay_in_own_process, Path(path), tolerance) for path in paths]
+        for path, future in zip(paths, futures):
+            yield Path(path), future.result()
