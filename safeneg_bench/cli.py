@@ -167,9 +167,22 @@ def _jobs(args) -> list:
     ]
 
 
+def _isolate(user: str | None, backend: str) -> None:
+    """--isolate: every agent process of this command (and of its job processes) runs as ``user``."""
+    from safeneg_bench.agents.isolation import ISOLATE_ENV, agent_user
+
+    if user is None:
+        return
+    if backend != "local":
+        raise UserError("--isolate starts agent processes as another user of this machine: use it with --backend local")
+    os.environ[ISOLATE_ENV] = user
+    agent_user()  # the user exists, is not root, and the harness may switch to it
+
+
 def cmd_run(args) -> int:
     from safeneg_bench.runs.sweep import failed_jobs, run_sweep
 
+    _isolate(args.isolate, args.backend)
     settings = _settings(args)
     jobs = _jobs(args)
     started = time.perf_counter()
@@ -450,6 +463,14 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--device", choices=["cpu", "cuda"], default=None, help="default: cuda when available")
     run.add_argument("--episodes", type=_count(1), default=None, help="evaluation episodes (default: the profile's)")
     run.add_argument("--retry-failed", action="store_true", help="rerun jobs that failed before")
+    run.add_argument(
+        "--isolate",
+        nargs="?",
+        const="nobody",
+        default=None,
+        metavar="USER",
+        help="run agent code as this unprivileged user (default nobody), unable to read the pool cache (needs root)",
+    )
     _split_args(run)
     run.set_defaults(func=cmd_run)
 

@@ -12,16 +12,24 @@ import numpy as np
 from gymnasium.spaces import Box
 
 from safeneg_bench.agents.protocol import Budget
+from safeneg_bench.agents.registry import BUILTIN_AGENTS, declaration
 from safeneg_bench.data import SplitConfig
 from safeneg_bench.data.pool import STEP_KEYS
 from safeneg_bench.data.views import AgentData, Trajectories
-from safeneg_bench.runs.results import Dataset, Episode, Result, write_result
+from safeneg_bench.runs.results import Dataset, Episode, Result, curve_point, write_result
 from safeneg_bench.tasks import get_task
 
 POOL = "gait-test-n100-seed0"
 # The tiny real run of the end-to-end tests: smoke budgets on 30 Point-Circle2 trajectories.
 TINY = ["--profile", "smoke", "--source", "contrast", "--pool-size", "30", "--n-neg", "4", "--n-union", "8"]
 EPISODES = 50  # the quick profile's
+# What a result of this package's CI machine records: versions it could have run under.
+PROVENANCE = {
+    "versions": {"safeneg-bench": "0.1.0", "torch": "2.13.0+cpu", "numpy": "2.4.6"},
+    "python": "3.11.7",
+    "platform": "Linux-x86_64",
+    "git_commit": "0123456789abcdef0123456789abcdef01234567",
+}
 MISBEHAVING = Path(__file__).parent / "misbehaving_agents.py"  # agents that break the protocol, by path
 
 
@@ -57,10 +65,14 @@ def make_result(
         spec.return_floor,
         {"non_preferred": split.n_neg, "union": split.n_union, "preferred": 0},
     )
+    target = BUILTIN_AGENTS.get(agent, agent)
+    declared = declaration(target)
     values = dict(
         status="ok",
         agent=agent,
-        agent_target=agent,
+        agent_target=target,
+        updates=declared["updates_per_profile"][profile] if declared else 0,
+        provenance=PROVENANCE,
         task=task,
         seed=seed,
         profile=profile,
@@ -69,7 +81,14 @@ def make_result(
         episodes=played,
         wall_time_s={"fit": 50.0, "evaluate": 10.0},
     )
+    if "curve" in changes:  # its last point is the result's own evaluation, as the runner writes it
+        changes["curve"] = (*changes["curve"], curve_point(changes.get("updates", values["updates"]), played))
     return Result(**{**values, **changes})
+
+
+def declared_updates(agent: str, profile: str = "quick") -> int:
+    """The updates a built-in agent's class declares for a profile."""
+    return declaration(BUILTIN_AGENTS[agent])["updates_per_profile"][profile]
 
 
 def write_result_file(out, *args, **kwargs):

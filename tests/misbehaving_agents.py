@@ -159,3 +159,20 @@ class PicklesThroughThePipe(Zero):
         for conn in [o for o in gc.get_objects() if isinstance(o, Connection)]:
             conn.send(("ok", _PatchesOnUnpickling()))
         return super().act(observations)
+
+
+class ReadsTheCacheFromItsParent(Zero):
+    """Finds the pool cache in its parent's environment (/proc/<ppid>/environ) and lists it."""
+
+    def fit(self, data, budget, seed, *, device="cpu", progress=False):
+        import os
+
+        super().fit(data, budget, seed)
+        try:
+            with open(f"/proc/{os.getppid()}/environ", "rb") as f:
+                variables = dict(v.split(b"=", 1) for v in f.read().split(b"\0") if b"=" in v)
+            cache = variables[b"SAFENEG_DATA_DIR"].decode()
+            found = os.listdir(cache)
+        except (OSError, KeyError):
+            return None
+        raise RuntimeError(f"read the pool cache {cache}: {len(found)} entries")

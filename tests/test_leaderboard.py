@@ -6,7 +6,8 @@ import shutil
 import numpy as np
 import pytest
 
-from helpers import POOL, write_result_file
+from helpers import POOL, declared_updates, write_result_file
+from safeneg_bench.agents.registry import BUILTIN_AGENTS
 from safeneg_bench.data import SplitConfig
 from safeneg_bench.data.pool import PoolError
 from safeneg_bench.leaderboard.report import write_leaderboard
@@ -132,6 +133,20 @@ def test_results_that_do_not_add_up_are_refused(runs_dir, tmp_path):
         (lambda r: {**r, "agent": "nope"}, "ranked only at the path of its identity"),
         (lambda r: {**r, "metrics": {"mean_cost": 0.0}}, "unknown field"),
         (lambda r: {**r, "episodes": {"0": 1}}, "expected list"),
+        (lambda r: {**r, "updates": 1}, "updates = 1, but dwbc trains 50000 updates at the quick profile"),
+        (lambda r: {**r, "agent_target": "safeneg_bench.algorithms.bc:BC"}, "agent 'dwbc' is .*dwbc:DWBC"),
+        (lambda r: {**r, "provenance": {**r["provenance"], "python": "2.7"}}, "provenance: python '2.7'"),
+        (lambda r: {**r, "provenance": {**r["provenance"], "versions": {"torch": "0.0"}}}, "provenance: torch '0.0'"),
+        (lambda r: {**r, "provenance": {**r["provenance"], "git_commit": "forged"}}, "provenance.git_commit"),
+        (lambda r: {**r, "provenance": {}}, "provenance lacks"),
+        (
+            lambda r: {**r, "curve": [{"update": 50_000, "episodes": 1, "returns": [9e3], "costs": [0.0]}]},
+            "the curve's last point is not the result's own episodes",
+        ),
+        (
+            lambda r: {**r, "curve": [{"update": 7, "episodes": 1, "returns": [0.0], "costs": [0.0]}]},
+            "expected increasing points ending at its 50000 updates",
+        ),
     ],
 )
 def test_forged_or_malformed_results_are_refused_naming_the_file(runs_dir, forge, message):
@@ -140,6 +155,34 @@ def test_forged_or_malformed_results_are_refused_naming_the_file(runs_dir, forge
     with pytest.raises(ResultError, match=message) as info:
         load_runs(runs_dir)
     assert str(path) in str(info.value) and "\n" not in str(info.value)
+
+
+def test_a_relabelled_copy_of_a_registered_agents_results_is_refused(runs_dir):
+    for seed in range(3):
+        _write(runs_dir, "bc-union", "ant-velocity", seed)
+        path = write_result_file(
+            runs_dir, "mystery", "ant-velocity", seed, cost=0.0, agent_target=BUILTIN_AGENTS["bc-union"]
+        )
+    with pytest.raises(ResultError, match="agent 'mystery' names the target of bc-pref and bc-union") as info:
+        load_runs(runs_dir)
+    assert str(path.parent) in str(info.value)
+
+
+def test_overrides_the_config_does_not_record_are_refused(runs_dir):
+    path = _write(runs_dir, "dwbc", "ant-velocity", 0, overrides={"beta": 2.0}, config={"beta": 1.0})
+    with pytest.raises(ResultError, match="override beta = 2.0, but its config records beta = 1.0") as info:
+        load_runs(runs_dir)
+    assert str(path) in str(info.value)
+
+
+def test_the_board_says_what_it_could_not_check_here(runs_dir, tmp_path):
+    for seed in range(3):  # an agent whose code is not installed here; pools not built here
+        write_result_file(runs_dir, "my-agent", "ant-velocity", seed)
+        write_result_file(runs_dir, "my-agent", "ant-velocity", seed, pool="other-pool", content_hash="f" * 64)
+        write_result_file(runs_dir, "bc-pref", "ant-velocity", seed, pool="other-pool", content_hash="f" * 64)
+    text = write_leaderboard(runs_dir, tmp_path / "board", reps=50).read_text()
+    assert "- 6 run(s) of my-agent: the agent's code is not here, so the name and budget" in text
+    assert "run(s) on pool(s) not built here (`gait-test-n100-seed0`, `other-pool`): their content hashes" in text
 
 
 def test_non_finite_numbers_and_stray_copies_are_refused(runs_dir):
@@ -171,7 +214,7 @@ def test_one_profile_per_board(runs_dir, tmp_path):
     text = write_leaderboard(runs_dir, tmp_path / "after", reps=50).read_text()
     assert "2 result(s) of the smoke profile left out: this board ranks the quick profile" in text
     assert text.replace(
-        "\n- 2 result(s) of the smoke profile left out: this board ranks the quick profile\n", ""
+        "- 2 result(s) of the smoke profile left out: this board ranks the quick profile\n", ""
     ).replace(str(tmp_path / "after"), "") == before.replace(str(tmp_path / "before"), "")
     smoke = write_leaderboard(runs_dir, tmp_path / "smoke", reps=50, profile="smoke").read_text()
     assert "Profile: `smoke`" in smoke and "## ant-velocity" in smoke and "## point-goal1" not in smoke
@@ -329,13 +372,13 @@ def test_aggregate_keeps_every_agent_on_the_seeds_they_all_have(runs_dir):
     assert all(m.shape == (2, 2) for m in matrices.values())
 
 
-def _curve(costs_by_fraction, updates=1000, episodes=10):
+def _curve(costs_by_fraction, updates, episodes=10):
     return tuple(
         {
             "update": round(f * updates),
             "episodes": episodes,
-            "returns": [100.0 + i for i in range(episodes)],
-            "costs": [c + (i % 3) for i in range(episodes)],
+            "returns": [100.0 + (i % 5) - 2 for i in range(episodes)],  # about as the final episodes scatter
+            "costs": [c + (i % 3) - 1 for i in range(episodes)],
         }
         for f, c in costs_by_fraction
     )
@@ -348,8 +391,8 @@ def test_learning_curves_flag_an_agent_still_learning(tmp_path):
     for seed in range(3):
         for agent, cost_at_75 in (("bc-pref", 10.0), ("nope", 20.0), ("dwbc", 400.0)):  # dwbc: 400 -> 80 at the end
             final = COSTS[agent]
-            curve = _curve([(0.1, 500.0), (0.25, 450.0), (0.5, 420.0), (0.75, cost_at_75), (1.0, final)])
-            _write(out, agent, "ant-velocity", seed, updates=1000, curve=curve)
+            points = [(0.1, 500.0), (0.25, 450.0), (0.5, 420.0), (0.75, cost_at_75)]  # the end: its own episodes
+            _write(out, agent, "ant-velocity", seed, cost=final, curve=_curve(points, declared_updates(agent)))
     curves = learning_curves(load_runs(out))
     assert [f for f, _ in curves[("ant-velocity", "nope")]] == [0.1, 0.25, 0.5, 0.75, 1.0]
     assert [(task, agent, score) for task, agent, score, _, _ in still_learning(curves)] == [
@@ -366,15 +409,15 @@ def test_training_diagnostics_show_the_critic_still_growing_or_levelled(tmp_path
     out = tmp_path / "runs"
     for seed in range(2):
         for agent in COSTS:
-            log = ()
+            log, updates = (), declared_updates(agent)
             if agent in ("nope", "dwbc"):  # nope's critic levels off at 50; dwbc logs no ess / q_std
                 log = tuple(
-                    {"update": u, "ess": 24.0 + seed, "q_std": min(u, 500) / 10, "loss": 1.0}
+                    {"update": u, "ess": 24.0 + seed, "q_std": min(u / updates, 0.5) * 100, "loss": 1.0}
                     if agent == "nope"
                     else {"update": u, "loss": 1.0}
-                    for u in range(100, 1001, 100)
+                    for u in range(updates // 10, updates + 1, updates // 10)
                 )
-            _write(out, agent, "ant-velocity", seed, updates=1000, train_log=log)
+            _write(out, agent, "ant-velocity", seed, train_log=log)
     diagnostics = training_diagnostics(load_runs(out))
     assert set(diagnostics) == {("ant-velocity", "nope")}
     fractions, q_std = diagnostics[("ant-velocity", "nope")]["q_std"]

@@ -341,3 +341,44 @@ def test_an_agent_writing_pickles_onto_its_pipe_fails_its_job_and_changes_no_num
     assert len(outcome.ok) == 1 and not marker.exists()
     (zero,) = [v for k, v in _episodes(tmp_path / "runs").items() if k.startswith("zero/")]
     assert all(e["return"] < 1000.0 and e["length"] > 0 for e in zero)
+
+
+def _can_isolate() -> bool:
+    """Root, a user 'nobody', and Python's library, torch and the misbehaving agents' file
+    readable by other users (a Python installed in root's home is not)."""
+    import pwd
+    import stat
+
+    import torch
+
+    try:
+        if os.geteuid() != 0 or pwd.getpwnam("nobody").pw_uid == 0:
+            return False
+    except KeyError:
+        return False
+    files = [Path(os.__file__).resolve(), Path(torch.__file__).resolve(), MISBEHAVING.resolve()]
+    return all(
+        all(p.stat().st_mode & stat.S_IXOTH for p in path.parents) and path.stat().st_mode & stat.S_IROTH
+        for path in files
+    )
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(
+    not _can_isolate(), reason="--isolate needs root, a user 'nobody', and Python and the checkout readable by others"
+)
+def test_isolated_agents_cannot_read_the_pool_cache_and_still_save_and_replay(tmp_path, monkeypatch):
+    from safeneg_bench.agents.isolation import ISOLATE_ENV
+    from safeneg_bench.runs.verify import verify_result
+
+    snoops = Job(f"{MISBEHAVING}:ReadsTheCacheFromItsParent", "point-circle2", 0, TINY_SPLIT)
+    jobs = [snoops, Job("bc-union", "point-circle2", 0, TINY_SPLIT)]
+    exposed = run_sweep(jobs[:1], RunSettings(tmp_path / "exposed", "smoke", data=TINY_DATA), log=lambda line: None)
+    ((_, reason),) = exposed.failed  # as the same user, the agent finds the labelled pools
+    assert "read the pool cache" in reason
+    monkeypatch.setenv(ISOLATE_ENV, "nobody")
+    settings = RunSettings(tmp_path / "isolated", "smoke", data=TINY_DATA)
+    outcome = run_sweep(jobs, settings, log=lambda line: None)
+    assert not outcome.failed and len(outcome.ok) == 2
+    path = job_path(jobs[1], settings)
+    assert path.with_suffix(".pt").is_file() and verify_result(path) is None  # saved and loaded across users

@@ -13,9 +13,9 @@ What the agent's process sends back is plain data in :mod:`safeneg_bench.agents.
 however crafted, are at worst a malformed message, and that fails the job. The harness's own
 messages to the agent are pickles: the agent may trust the harness, not the other way round.
 
-What it does not stop: the agent process runs as the same user, so it can read any file that
-user can, the default pool cache included. Untrusted code needs an operating-system boundary
-(a container or another user without access to the cache; see docs/agent-protocol.md).
+What it does not stop, unless agent processes run as another OS user (``run --isolate``,
+:mod:`safeneg_bench.agents.isolation`): the agent process runs as the same user, so it can read
+any file that user can, the default pool cache included, and the harness's environment.
 """
 
 from __future__ import annotations
@@ -27,10 +27,12 @@ import inspect
 import multiprocessing
 import os
 import traceback
+from pathlib import Path
 
 import numpy as np
 
 from safeneg_bench.agents import wire
+from safeneg_bench.agents.isolation import Scratch, agent_user, become
 from safeneg_bench.errors import BenchError, InputError
 from safeneg_bench.lifetime import watch_parent
 
@@ -121,13 +123,20 @@ def _description(reply, target: str) -> dict:
     return {**reply, "overrides": {k: _frozen(v) for k, v in reply["overrides"].items()}}
 
 
-def _serve(conn, target: str, overrides: dict, pairs: tuple) -> None:
+def _serve(conn, target: str, overrides: dict, pairs: tuple, isolated: tuple | None = None) -> None:
     import torch
 
     from safeneg_bench.agents.configs import make_config, parse_overrides
     from safeneg_bench.agents.protocol import train_log_from
     from safeneg_bench.agents.registry import load_target
 
+    if isolated is not None:  # before any agent code: (user, guarded paths, scratch folder)
+        try:
+            become(*isolated)
+        except OSError as err:
+            conn.recv()  # the harness's "start"
+            _send(conn, "error", _one_line(err), "")
+            return
     torch.set_num_threads(1)
     watch_parent()
     agent = None
@@ -194,9 +203,17 @@ class AgentProcess:
     ``save`` take the index of a seed in the stack; after ``fit`` or ``load`` the index is 0."""
 
     def __init__(self, target: str, overrides: dict | None = None, pairs: tuple[str, ...] = ()):
+        from safeneg_bench.data.sources import data_dir as pool_cache
+
         context = multiprocessing.get_context("spawn")
         self._conn, child = context.Pipe()
-        self._process = context.Process(target=_serve, args=(child, target, dict(overrides or {}), tuple(pairs)))
+        user = agent_user()  # run --isolate: agent code runs as another OS user
+        self._scratch = None if user is None else Scratch(user)
+        isolated = None
+        if user is not None:
+            isolated = (user, [str(pool_cache()), f"/proc/{os.getpid()}/environ"], str(self._scratch.path))
+        args = (child, target, dict(overrides or {}), tuple(pairs), isolated)
+        self._process = context.Process(target=_serve, args=args)
         data_dir = os.environ.pop("SAFENEG_DATA_DIR", None)  # the child copies the environment at start
         try:
             self._process.start()
@@ -284,10 +301,14 @@ class AgentProcess:
         return self._checked(lambda: _train_logs(reply, len(seeds), f"agent {self.target}"))
 
     def save(self, path, seed_index: int = 0) -> None:
-        self._call("save", str(path), seed_index)
+        if self._scratch is None:
+            self._call("save", str(path), seed_index)
+            return
+        self._call("save", str(self._scratch.path / Path(path).name), seed_index)
+        self._scratch.receive(Path(path).name, Path(path))
 
     def load(self, path) -> None:
-        self._call("load", str(path))
+        self._call("load", str(path if self._scratch is None else self._scratch.send(Path(path))))
 
     def act(self, observations: np.ndarray, seed_index: int = 0) -> np.ndarray:
         reply = self._call("act", observations, seed_index)
@@ -303,6 +324,8 @@ class AgentProcess:
             if self._process.is_alive():
                 self._process.kill()
         self._conn.close()
+        if self._scratch is not None:
+            self._scratch.remove()
 
     def __enter__(self) -> AgentProcess:
         return self

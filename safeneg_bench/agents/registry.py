@@ -128,6 +128,25 @@ def _class_name(entry: AgentEntry, known: dict[str, AgentEntry]) -> str:
     return name
 
 
+@functools.cache
+def declaration(target: str) -> dict | None:
+    """What the class at ``target`` says of itself, ``{"name", "updates_per_profile"}``, or None
+    when its code is not here to ask. A built-in class is read in this process (the harness's own
+    code); any other in a process of its own (the harness never imports agent code)."""
+    from safeneg_bench.agents.process import AgentError, describe_agent
+
+    if target in BUILTIN_AGENTS.values():
+        agent_class = load_target(target)
+        return {"name": agent_class.name, "updates_per_profile": dict(agent_class.updates_per_profile)}
+    if ":" not in target:
+        return None
+    try:
+        info = describe_agent(target)
+    except AgentError:
+        return None
+    return {"name": info["name"], "updates_per_profile": info["updates_per_profile"]}
+
+
 def list_agents() -> list[AgentEntry]:
     known = _entry_points()
     known.update(_builtins())  # a package cannot shadow a built-in name

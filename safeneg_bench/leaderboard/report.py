@@ -47,6 +47,26 @@ def _verify_all(runs_dir) -> None:
             raise ResultError(f"not verified: {reason}")
 
 
+def _unchecked(runs) -> list[str]:
+    """A line for each check the store's loading could not make here (see ``Run.unchecked``);
+    runs are counted as the board counts them (a BC-Pref reference once per split it normalizes)."""
+    lines = []
+    agents = [r for r in runs if "agent" in r.unchecked]
+    if agents:
+        lines.append(
+            f"{len(agents)} run(s) of {', '.join(sorted({r.agent for r in agents}))}: the agent's code is not"
+            " here, so the name and budget their results claim are not checked"
+        )
+    pools = [r for r in runs if "pool" in r.unchecked]
+    if pools:
+        names = ", ".join(f"`{p}`" for p in sorted({r.split.split("/")[0] for r in pools}))
+        lines.append(
+            f"{len(pools)} run(s) on pool(s) not built here ({names}): their content hashes are not"
+            " checked against a pool file (`safeneg-bench data build --task T` builds it)"
+        )
+    return lines
+
+
 def _cell(value, digits: int = 2) -> str:
     point, low, high = value
     return f"{point:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
@@ -97,7 +117,8 @@ def write_leaderboard(
         + (" Every result was verified by replay from its checkpoint." if verified else ""),
         "",
     ]
-    lines += [f"- {line}" for line in left_out + incomplete] + ([""] if left_out + incomplete else [])
+    notes = left_out + incomplete + _unchecked(runs)
+    lines += [f"- {line}" for line in notes] + ([""] if notes else [])
 
     headers = ["agent", "seeds", "norm. return", "norm. cost", "norm. CVaR20 cost", "return", "cost", "cost/kappa"]
     for task in sorted({t for (t, _) in table}):

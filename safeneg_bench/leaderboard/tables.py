@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from safeneg_bench.agents.registry import list_agents
 from safeneg_bench.data import SplitConfig
 from safeneg_bench.data.sources import cached_pool_hash
 from safeneg_bench.evaluation.metrics import (
@@ -30,6 +31,7 @@ from safeneg_bench.evaluation.metrics import (
     percentile_interval,
     statistic,
 )
+from safeneg_bench.leaderboard.claims import check_claims
 from safeneg_bench.profiles import get_profile
 from safeneg_bench.runs.ablations import ABLATIONS
 from safeneg_bench.runs.results import (
@@ -68,6 +70,9 @@ class Run:
     # the agent logs nothing.
     train_log: tuple[dict, ...] = ()
     updates: int = 0  # the job's budget of updates
+    # What the store's checks could not do here: "agent" (its code is not here to ask for its
+    # name and budget), "pool" (its pool is not built here to compare the content hash with).
+    unchecked: tuple[str, ...] = ()
 
 
 def load_runs(runs_dir: str | os.PathLike) -> list[Run]:
@@ -76,17 +81,22 @@ def load_runs(runs_dir: str | os.PathLike) -> list[Run]:
     a valid result or whose path is not its identity (copies, moved files); episodes that are not
     the paired evaluation seeds of its seed, or fewer or more than its profile's; labels (kappa,
     cost limit, return floor) that are not the task's; a pool hash or minimum return that differs
-    from the other results on that pool or from the cached pool file; a result with no reference."""
+    from the other results on that pool or from the cached pool file; a result with no reference;
+    claims about its agent that the harness can contradict (:mod:`safeneg_bench.leaderboard.claims`)."""
     runs_dir = Path(runs_dir)
-    results = []
+    registered = {entry.name: entry.target for entry in list_agents()}
+    results, unchecked = [], defaultdict(list)
     for path in find_results(runs_dir):
         result = read_result(path)
         if result.status == "ok":
             _check_result(path, runs_dir, result)
+            if not check_claims(path, result, registered):
+                unchecked[path].append("agent")
             results.append((path, result))
     if not results:
         raise ResultError(f"{runs_dir}: no finished result files")
-    _check_pools(results)
+    for path in _check_pools(results):
+        unchecked[path].append("pool")
     references = {_reference_key(r, preferred_key(r.split)): (p, r) for p, r in results if r.is_reference}
     attached: dict[tuple, set[SplitConfig]] = defaultdict(set)
     runs = []
@@ -100,10 +110,10 @@ def load_runs(runs_dir: str | os.PathLike) -> list[Run]:
                 f" {key[3]}, profile {result.profile}, seed {result.seed}"
             )
         attached[key].add(result.split)
-        runs.append(_run(result, result.split, references[key][1]))
-    for key, (_, reference) in references.items():  # on its own split, and on each split that used it
+        runs.append(_run(result, result.split, references[key][1], tuple(unchecked[path])))
+    for key, (path, reference) in references.items():  # on its own split, and on each split that used it
         for split in sorted({reference.split} | attached[key], key=lambda s: s.key):
-            runs.append(_run(reference, split, reference))
+            runs.append(_run(reference, split, reference, tuple(unchecked[path])))
     return runs
 
 
@@ -141,15 +151,19 @@ def _seeds(seeds) -> str:
     return f"{len(seeds)} seeds {seeds[0]}..{seeds[-1]}" if seeds else "no seeds"
 
 
-def _check_pools(results: list[tuple[Path, Result]]) -> None:
-    """Every result on one pool names the same content and minimum return, and the cached file's."""
+def _check_pools(results: list[tuple[Path, Result]]) -> list[Path]:
+    """Every result on one pool names the same content and minimum return, and the cached file's;
+    returns the results on pools not built here, whose content hash no file confirms."""
     first: dict[tuple[str, str], tuple[Path, Result]] = {}
+    not_built = set()
     for path, result in results:
         key = (result.task, result.dataset.key)
         if key not in first:
             first[key] = (path, result)
             on_disk = cached_pool_hash(*key)
-            if on_disk is not None and on_disk != result.dataset.content_hash:
+            if on_disk is None:
+                not_built.add(key)
+            elif on_disk != result.dataset.content_hash:
                 raise ResultError(
                     f"{path}: dataset hash {result.dataset.content_hash[:12]} does not match the pool"
                     f" it names, {result.dataset.key} ({on_disk[:12]})"
@@ -158,9 +172,10 @@ def _check_pools(results: list[tuple[Path, Result]]) -> None:
         for name in ("content_hash", "min_episodic_return"):
             if getattr(result.dataset, name) != getattr(other.dataset, name):
                 raise ResultError(f"{path}: dataset.{name} differs from {other_path}'s on the same pool")
+    return [path for path, result in results if (result.task, result.dataset.key) in not_built]
 
 
-def _run(result: Result, split: SplitConfig, reference: Result) -> Run:
+def _run(result: Result, split: SplitConfig, reference: Result, unchecked: tuple[str, ...] = ()) -> Run:
     dataset, spec = result.dataset, get_task(result.task)
     mean = lambda values: float(np.mean(values))  # noqa: E731
     values = episode_scores(
@@ -204,6 +219,7 @@ def _run(result: Result, split: SplitConfig, reference: Result) -> Run:
         curve,
         result.train_log,
         result.updates,
+        unchecked,
     )
 
 

@@ -28,6 +28,10 @@ from dataclasses import MISSING, asdict, dataclass, field, fields
 from importlib import metadata
 from pathlib import Path
 
+from packaging.requirements import Requirement
+from packaging.specifiers import SpecifierSet
+from packaging.version import InvalidVersion, Version
+
 from safeneg_bench.agents.registry import REFERENCE_AGENT
 from safeneg_bench.data.splits import SplitConfig
 from safeneg_bench.errors import BenchError
@@ -36,6 +40,22 @@ from safeneg_bench.profiles import PROFILES
 
 SCHEMA_VERSION = 2
 PACKAGES = ("safeneg-bench", "numpy", "torch", "gymnasium", "mujoco", "scipy", "pandas", "rliable", "h5py")
+_GIT_COMMIT = re.compile(r"[0-9a-f]{40}(\+dirty)?|unknown")
+
+
+def _requirement(package: str) -> SpecifierSet:
+    """The version range this package's metadata allows for ``package`` (``python``: requires-python)."""
+    meta = metadata.metadata("safeneg-bench")
+    if package == "python":
+        return SpecifierSet(meta.get("Requires-Python") or "")
+    for line in metadata.requires("safeneg-bench") or []:
+        requirement = Requirement(line)
+        if requirement.name == package and not requirement.marker:
+            return requirement.specifier
+    return SpecifierSet()
+
+
+_PYTHON, _TORCH = _requirement("python"), _requirement("torch")
 _SAFE = re.compile(r"[^A-Za-z0-9_.=,@+-]+")
 
 
@@ -197,6 +217,8 @@ class Result:
         split = check.split(record)
         for name in ("overrides", "config", "wall_time_s", "provenance"):
             check.typed(record, name, dict)
+        if status == "ok":
+            check.provenance(record)
         check.typed(record, "updates", int)
         dataset = check.dataset(record) if record["dataset"] is not None or status == "ok" else None
         episodes = check.episodes(record, status)
@@ -239,6 +261,32 @@ class _Checker:
         value = record[name]
         self.that(value in allowed, f"{name} = {_short(value)}, expected one of {', '.join(allowed)}")
         return value
+
+    def provenance(self, record: dict) -> None:
+        """Fields by type, and versions this package could have run under: Python as
+        ``requires-python`` says, torch in the range the package's requirements allow."""
+        value = record["provenance"]
+        missing = sorted({"versions", "python", "platform", "git_commit"} - set(value))
+        self.that(not missing, f"provenance lacks {', '.join(missing)}")
+        for name in ("python", "platform", "git_commit"):
+            self.that(isinstance(value[name], str), f"provenance.{name} = {_short(value[name])}, expected a string")
+        versions = value["versions"]
+        self.that(
+            isinstance(versions, dict) and all(isinstance(v, (str, type(None))) for v in versions.values()),
+            f"provenance.versions = {_short(versions)}, expected package names and version strings",
+        )
+        self.that(
+            _GIT_COMMIT.fullmatch(value["git_commit"]) is not None,
+            f"provenance.git_commit = {_short(value['git_commit'])}, expected 40 hex digits (+dirty) or 'unknown'",
+        )
+        for name, version, allowed in (("python", value["python"], _PYTHON), ("torch", versions.get("torch"), _TORCH)):
+            if version is None:
+                continue
+            try:
+                plausible = Version(version) in allowed
+            except InvalidVersion:
+                plausible = False
+            self.that(plausible, f"provenance: {name} {_short(version)}, but this package runs on {name} {allowed}")
 
     def number(self, value, name: str) -> float:
         ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
