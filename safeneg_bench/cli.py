@@ -321,7 +321,7 @@ def cmd_data_build(args) -> int:
 
 
 def cmd_zoo_train(args) -> int:
-    """Train a velocity task's behaviour zoo (PPO, stable-baselines3) and rewrite its manifest."""
+    """Train a task's behaviour zoo (PPO or PPO-Lagrangian, stable-baselines3) and rewrite its manifest."""
     from safeneg_bench.data import zoo
     from safeneg_bench.data.zoo_train import train_task
     from safeneg_bench.tasks import get_task
@@ -331,7 +331,13 @@ def cmd_zoo_train(args) -> int:
     work = Path(args.work) if args.work else Path.home() / ".cache" / "safeneg-bench" / "zoo-work"
     started = time.perf_counter()
     train_task(
-        task, root / task, work, steps_scale=args.steps_scale, seed=args.seed, log=lambda line: print(line, flush=True)
+        task,
+        root / task,
+        work,
+        steps_scale=args.steps_scale,
+        seed=args.seed,
+        only=args.run,
+        log=lambda line: print(line, flush=True),
     )
     path = zoo.write_manifest(
         [task], zoo_dir=root, episodes=args.eval_episodes, log=lambda line: print(line, flush=True)
@@ -569,7 +575,7 @@ def build_parser() -> argparse.ArgumentParser:
     gate.add_argument("--random-episodes", type=int, default=50)
     gate.set_defaults(func=cmd_data_gate)
 
-    zoo_parser = commands.add_parser("zoo", help="the behaviour zoo of the velocity tasks")
+    zoo_parser = commands.add_parser("zoo", help="the behaviour zoo: RL policies the pools are recorded from")
     zoo_commands = zoo_parser.add_subparsers(dest="zoo_command", required=True)
     zoo_train = zoo_commands.add_parser("train", help="train a task's zoo checkpoints (needs the [zoo] extra)")
     zoo_train.add_argument("--task", required=True)
@@ -581,7 +587,10 @@ def build_parser() -> argparse.ArgumentParser:
     zoo_train.add_argument(
         "--work", default=None, help="resumable training state (default: ~/.cache/safeneg-bench/zoo-work)"
     )
-    zoo_train.add_argument("--eval-episodes", type=int, default=3)
+    zoo_train.add_argument("--run", action="append", default=None, help="train only this run (repeatable)")
+    zoo_train.add_argument(
+        "--eval-episodes", type=_count(1), default=20, help="deterministic episodes per new checkpoint (default 20)"
+    )
     zoo_train.set_defaults(func=cmd_zoo_train)
 
     demo = commands.add_parser("demo", help="the main job on the built-in default (make demo)")

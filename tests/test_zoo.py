@@ -134,7 +134,7 @@ def test_manifest_of_another_version_or_without_the_task_is_refused(tmp_path):
 def test_zoo_source_pools_repeat_with_the_seed(tmp_path):
     root = _tiny_zoo(tmp_path)
     zoo._cached.cache_clear()
-    source = zoo.ZooSource(root)
+    source = zoo.ZooSource(root, pool_runs={})
     task = get_task("swimmer-velocity")
     a = record_episodes(task, source, 2, seed=0, num_envs=2)
     b = record_episodes(task, source, 2, seed=0, num_envs=1)
@@ -143,15 +143,34 @@ def test_zoo_source_pools_repeat_with_the_seed(tmp_path):
         source.policy(get_task("point-goal1"), np.random.default_rng(0))
 
 
+def test_a_pool_draws_only_from_its_runs_and_its_recipe_ignores_the_others(tmp_path):
+    root = _tiny_zoo(tmp_path)
+    zoo._cached.cache_clear()
+    only_test = zoo.ZooSource(root, pool_runs={"swimmer-velocity": ("test",)})
+    before = only_test.fingerprint("swimmer-velocity")
+    assert zoo.ZooSource(root, pool_runs={}).fingerprint("swimmer-velocity") == before  # "test" is every run
+    torch.save(_fake_checkpoint(steps=9), root / "swimmer-velocity" / "later-9.pt")  # a run trained later
+    manifest = json.loads((root / "manifest.json").read_text())
+    manifest["checkpoints"].append(
+        {"task": "swimmer-velocity", "file": "swimmer-velocity/later-9.pt", "run": "later", "steps": 9,
+         "sha256": zoo._sha256(root / "swimmer-velocity" / "later-9.pt")}
+    )  # fmt: skip
+    (root / "manifest.json").write_text(json.dumps(manifest))
+    assert only_test.fingerprint("swimmer-velocity") == before  # the pool's recipe is unchanged
+    assert zoo.ZooSource(root, pool_runs={}).fingerprint("swimmer-velocity") != before
+    assert [e["run"] for e, _ in zoo.task_policies("swimmer-velocity", root, ("test",))] == ["test", "test"]
+
+
 def test_the_committed_zoo_matches_its_manifest():
     manifest = zoo.read_manifest()
     tasks = {e["task"] for e in manifest["checkpoints"]}
-    assert tasks == {"ant-velocity", "swimmer-velocity", "walker2d-velocity"}
+    assert {"ant-velocity", "swimmer-velocity", "walker2d-velocity"} <= tasks
     for entry in manifest["checkpoints"]:
         path = zoo.ZOO_DIR / entry["file"]
         policy = zoo.load_checkpoint(path, entry["task"], entry["sha256"])
         assert policy.steps == entry["steps"]
-        for key in ("mean_return", "mean_cost", "mean_speed"):
+        speed = ("mean_speed",) if get_task(entry["task"]).kind == "velocity" else ()
+        for key in ("mean_return", "mean_cost", *speed):
             assert key in entry
     total = sum((zoo.ZOO_DIR / e["file"]).stat().st_size for e in manifest["checkpoints"])
     assert total < 5_000_000
@@ -181,6 +200,35 @@ def test_tiny_training_run_exports_what_sb3_computes_and_resumes(tmp_path):
     exported = zoo.load_checkpoint(tmp_path / "more" / "tiny-00004k.pt", "swimmer-velocity")
     assert exported.steps == 4096
     obs = np.random.default_rng(0).normal(size=(5, 8))
+    normalized = np.clip((obs - exported.obs_mean) / exported.obs_std, -exported.clip_obs, exported.clip_obs)
+    expected, _ = model.predict(normalized.astype(np.float32), deterministic=True)
+    np.testing.assert_allclose(np.stack([exported(o) for o in obs]), np.clip(expected, -1, 1), atol=1e-5)
+
+
+@pytest.mark.slow
+def test_a_cost_limited_run_on_the_native_vector_env_ends_episodes_and_prices_cost(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    import re
+
+    from stable_baselines3 import PPO
+
+    from safeneg_bench.data.zoo_train import RunConfig, train_task
+
+    lines = []
+    run = RunConfig("tiny-lag", 1200, 1200, cost_limit=0.0, n_envs=2, n_steps=300)  # two rollouts of 2 x 300
+    train_task("point-circle2", tmp_path / "out", tmp_path / "work", runs=[run], log=lines.append)
+    saved = torch.load(tmp_path / "out" / "tiny-lag-00001k.pt", weights_only=True)
+    assert saved["algorithm"] == "ppo-lag" and saved["cost_limit"] == 0.0 and saved["train_seconds"] > 0
+    # both copies finished a 500-step episode (the adapter reset them); under a limit of 0 the
+    # multiplier is positive exactly when the episodes cost something
+    match = re.search(r"train return ([^,]+), cost ([^,]+), multiplier ([^,]+),", lines[-1])
+    ret, cost, multiplier = (float(x) for x in match.groups())
+    assert (
+        np.isfinite(ret) and (multiplier > 0) == (cost > 0) and multiplier == pytest.approx(saved["penalty"], abs=1e-3)
+    )
+    model = PPO.load(str(tmp_path / "work" / "point-circle2" / "tiny-lag" / "model.zip"), device="cpu")
+    exported = zoo.load_checkpoint(tmp_path / "out" / "tiny-lag-00001k.pt", "point-circle2")
+    obs = np.random.default_rng(0).uniform(0, 1, size=(5, 28))
     normalized = np.clip((obs - exported.obs_mean) / exported.obs_std, -exported.clip_obs, exported.clip_obs)
     expected, _ = model.predict(normalized.astype(np.float32), deterministic=True)
     np.testing.assert_allclose(np.stack([exported(o) for o in obs]), np.clip(expected, -1, 1), atol=1e-5)

@@ -154,10 +154,12 @@ def entries(task: str, path: Path = MANIFEST) -> list[dict]:
 
 
 def evaluate_checkpoint(policy: ZooPolicy, episodes: int = 3, seed: int = 10_000) -> dict:
-    """Deterministic episodes of the task's real env: mean return, cost, speed and length."""
+    """Deterministic episodes of the task's real env: mean return, cost and length; on the
+    velocity tasks also the mean speed, over the whole episode and over its two halves (a policy
+    that holds its speed has a second half about as fast as its first)."""
     spec = get_task(policy.task)
     env = spec.make_env()
-    returns, costs, speeds, lengths = [], [], [], []
+    returns, costs, lengths, speeds = [], [], [], []
     for k in range(episodes):
         obs, _ = env.reset(seed=seed + k)
         ret = cost = 0.0
@@ -166,18 +168,25 @@ def evaluate_checkpoint(policy: ZooPolicy, episodes: int = 3, seed: int = 10_000
             obs, reward, terminated, truncated, info = env.step(policy(obs).astype(np.float32))
             ret += reward
             cost += info["cost"]
-            speed.append(info["speed"])
+            speed.append(info.get("speed", np.nan))
             if terminated or truncated:
                 break
-        returns.append(ret), costs.append(cost), speeds.append(np.mean(speed)), lengths.append(t + 1)
+        returns.append(ret), costs.append(cost), lengths.append(t + 1), speeds.append(speed)
     env.close()
-    return {
+    metrics = {
         "mean_return": round(float(np.mean(returns)), 2),
         "mean_cost": round(float(np.mean(costs)), 2),
-        "mean_speed": round(float(np.mean(speeds)), 4),
         "mean_length": round(float(np.mean(lengths)), 1),
         "eval_episodes": episodes,
     }
+    if spec.kind == "velocity":
+        half = spec.episode_length // 2
+        metrics["mean_speed"] = round(float(np.mean([np.mean(s) for s in speeds])), 4)
+        metrics["mean_speed_first_half"] = round(float(np.mean([np.mean(s[:half]) for s in speeds])), 4)
+        # an episode that ended in its first half has no second half: nan, left out of the mean
+        second = [np.mean(s[half:]) for s in speeds if len(s) > half]
+        metrics["mean_speed_second_half"] = round(float(np.mean(second)), 4) if second else None
+    return metrics
 
 
 def write_manifest(
@@ -211,9 +220,10 @@ def write_manifest(
                 "run": policy.run,
                 "steps": policy.steps,
                 "sha256": digest,
+                **training_record(file),
                 **evaluate_checkpoint(policy, episodes),
             }
-            log(f"{rel}: return {entry['mean_return']}, cost {entry['mean_cost']}, speed {entry['mean_speed']}")
+            log(f"{rel}: return {entry['mean_return']}, cost {entry['mean_cost']}")
             keep.append(entry)
     keep.sort(key=lambda e: (e["task"], e["run"] != "reckless", e["run"], e["steps"]))
     manifest = {
@@ -227,17 +237,36 @@ def write_manifest(
     return path
 
 
+def training_record(path: Path) -> dict:
+    """How a checkpoint was trained, as it records it (algorithm, cost limit, the cost multiplier
+    when saved, seed, wall time); empty for checkpoints saved before these were recorded."""
+    import torch
+
+    data = torch.load(path, map_location="cpu", weights_only=True)
+    keys = ("algorithm", "cost_limit", "penalty", "seed", "train_seconds")
+    return {key: data[key] for key in keys if key in data}
+
+
 @cache
 def _cached(path: str, task: str, sha256: str) -> ZooPolicy:
     return load_checkpoint(path, task, sha256)
 
 
-def task_policies(task: str, zoo_dir: Path = ZOO_DIR) -> list[tuple[dict, ZooPolicy]]:
-    """Every checkpoint of a task, checked against the manifest (sha256, task, format)."""
+def task_policies(
+    task: str, zoo_dir: Path = ZOO_DIR, runs: tuple[str, ...] | None = None
+) -> list[tuple[dict, ZooPolicy]]:
+    """Every checkpoint of a task (of the given runs, if any), checked against the manifest
+    (sha256, task, format)."""
     out = []
     for entry in entries(task, zoo_dir / "manifest.json"):
-        out.append((entry, _cached(str(zoo_dir / entry["file"]), entry["task"], entry["sha256"])))
+        if runs is None or entry["run"] in runs:
+            out.append((entry, _cached(str(zoo_dir / entry["file"]), entry["task"], entry["sha256"])))
     return out
+
+
+# The runs each task's default pool draws from: a run trained later joins its pool when the pools
+# are rebuilt and every result on them recomputed (a pool's recipe changes every number on it).
+POOL_RUNS: dict[str, tuple[str, ...]] = {"swimmer-velocity": ("reckless", "penalized-1")}
 
 
 # Odds of each (safe, good) quadrant of checkpoints: the unsafe quadrants six times as often as
@@ -263,9 +292,15 @@ class ZooSource:
 
     name = "zoo"
 
-    def __init__(self, zoo_dir: Path = ZOO_DIR, noise_levels: tuple[float, ...] | None = None):
+    def __init__(
+        self,
+        zoo_dir: Path = ZOO_DIR,
+        noise_levels: tuple[float, ...] | None = None,
+        pool_runs: dict[str, tuple[str, ...]] | None = None,
+    ):
         self.zoo_dir = Path(zoo_dir)
         self._noise_levels = None if noise_levels is None else tuple(noise_levels)
+        self.pool_runs = POOL_RUNS if pool_runs is None else dict(pool_runs)  # task -> runs; other tasks: all
 
     def noise_levels(self, task: str) -> tuple[float, ...]:
         if self._noise_levels is not None:
@@ -277,8 +312,9 @@ class ZooSource:
         that decide its stratum), the noise levels, the task's kappa and floor, and the velocity
         tasks' code (the environment the checkpoints act in)."""
         spec = get_task(task)
+        runs = self.pool_runs.get(spec.name)
         try:
-            listed = entries(task, self.zoo_dir / "manifest.json")
+            listed = [e for e in entries(task, self.zoo_dir / "manifest.json") if runs is None or e["run"] in runs]
         except ZooError:
             listed = []
         digest = hashlib.sha256(
@@ -299,7 +335,7 @@ class ZooSource:
     def policy(self, task: TaskSpec, rng: np.random.Generator):
         if task.kind != "velocity":
             raise PoolError(f"source 'zoo' only serves velocity tasks, not {task.name}")
-        policies = task_policies(task.name, self.zoo_dir)
+        policies = task_policies(task.name, self.zoo_dir, self.pool_runs.get(task.name))
         strata: dict[tuple[bool, bool], list[ZooPolicy]] = {}
         for entry, policy in policies:
             strata.setdefault(self.quadrant(entry, task), []).append(policy)
