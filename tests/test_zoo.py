@@ -215,7 +215,7 @@ def test_a_cost_limited_run_on_the_native_vector_env_ends_episodes_and_prices_co
     from safeneg_bench.data.zoo_train import RunConfig, train_task
 
     lines = []
-    run = RunConfig("tiny-lag", 1200, 1200, cost_limit=0.0, n_envs=2, n_steps=300)  # two rollouts of 2 x 300
+    run = RunConfig("tiny-lag", 1024, 1024, cost_limit=0.0, n_envs=2, n_steps=256)  # two rollouts of 2 x 256
     train_task("point-circle2", tmp_path / "out", tmp_path / "work", runs=[run], log=lines.append)
     saved = torch.load(tmp_path / "out" / "tiny-lag-00001k.pt", weights_only=True)
     assert saved["algorithm"] == "ppo-lag" and saved["cost_limit"] == 0.0 and saved["train_seconds"] > 0
