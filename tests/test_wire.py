@@ -62,6 +62,7 @@ def _message(header: bytes, body: bytes = b"") -> bytes:
         (_message(b'{"__array__":1,"dtype":"<f4","shape":[1]}', b"\x00" * 4), "out of order"),
         (_message(b'{"__array__":0,"dtype":"<f4","shape":[-1]}'), "non-negative"),
         (_message(b"[1]", b"extra"), "left over"),
+        (_message(b'{"__array__":0,"dtype":"<f8","shape":[4294967296,4294967296]}'), "past the end"),
         (_message(b"[" * 40 + b"]" * 40), "deeper"),
     ],
 )

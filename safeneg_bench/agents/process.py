@@ -120,6 +120,9 @@ def _description(reply, target: str) -> dict:
     for key, kind in expected.items():
         if not isinstance(reply[key], kind):
             raise InputError(f"{where}: its description's {key} is a {type(reply[key]).__name__}")
+    for profile, updates in reply["updates_per_profile"].items():
+        if isinstance(updates, bool) or not isinstance(updates, int) or updates < 1:
+            raise InputError(f"{where}: updates_per_profile[{profile!r}] = {updates!r}, expected an integer >= 1")
     return {**reply, "overrides": {k: _frozen(v) for k, v in reply["overrides"].items()}}
 
 

@@ -14,6 +14,7 @@ Tuples arrive as lists. NaN and infinities cross as JSON's ``NaN`` / ``Infinity`
 from __future__ import annotations
 
 import json
+import math
 import struct
 
 import numpy as np
@@ -91,7 +92,7 @@ def decode(message: bytes):
             shape = item["shape"]
             if not isinstance(shape, list) or not all(isinstance(n, int) and n >= 0 for n in shape):
                 raise WireError(f"an array shape {shape!r}, expected a list of non-negative integers")
-            size = dtype.itemsize * int(np.prod(shape, dtype=np.int64))
+            size = dtype.itemsize * math.prod(shape)  # Python integers: no overflow
             if offset + size > len(view):
                 raise WireError("an array's bytes run past the end of the message")
             array = np.frombuffer(view[offset : offset + size], dtype=dtype).reshape(shape).copy()
