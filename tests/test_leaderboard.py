@@ -2,6 +2,7 @@
 
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -389,18 +390,56 @@ def test_learning_curves_flag_an_agent_still_learning(tmp_path):
 
     out = tmp_path / "runs"
     for seed in range(3):
-        for agent, cost_at_75 in (("bc-pref", 10.0), ("nope", 20.0), ("dwbc", 400.0)):  # dwbc: 400 -> 80 at the end
+        # nope has levelled over the last half; dwbc jumps from 400 to 80 at the end
+        for agent, cost_at_50, cost_at_75 in (("bc-pref", 10.0, 10.0), ("nope", 20.0, 20.0), ("dwbc", 420.0, 400.0)):
             final = COSTS[agent]
-            points = [(0.1, 500.0), (0.25, 450.0), (0.5, 420.0), (0.75, cost_at_75)]  # the end: its own episodes
+            points = [(0.1, 500.0), (0.25, 450.0), (0.5, cost_at_50), (0.75, cost_at_75)]  # the end: its own episodes
             _write(out, agent, "ant-velocity", seed, cost=final, curve=_curve(points, declared_updates(agent)))
     curves = learning_curves(load_runs(out))
     assert [f for f, _ in curves[("ant-velocity", "nope")]] == [0.1, 0.25, 0.5, 0.75, 1.0]
-    assert [(task, agent, score) for task, agent, score, _, _ in still_learning(curves)] == [
+    assert [(task, agent, score) for task, agent, score, *_ in still_learning(curves)] == [
         ("ant-velocity", "dwbc", "normalized_cost")
     ]
     text = write_leaderboard(out, tmp_path / "board", reps=50).read_text()
     assert "![learning curves](learning_curves.png)" in text and "| ant-velocity | dwbc    | normalized cost" in text
     assert (tmp_path / "board" / "learning_curves.png").stat().st_size > 1000
+
+
+def _synthetic(costs, width=0.02, agent="nope"):
+    """A curve at 10/25/50/75/100% of the budget whose normalized cost takes ``costs``."""
+    points = [(f, {"normalized_return": (1.0, 0.9, 1.1), "normalized_cost": (c, c - width, c + width)})
+              for f, c in zip((0.1, 0.25, 0.5, 0.75, 1.0), costs)]  # fmt: skip
+    return {("point-circle2", agent): points}
+
+
+@pytest.mark.parametrize(
+    "costs, width, agent, expected",
+    [
+        ((0.30, 0.30, 0.31, 0.30, 0.30), 0.02, "nope", []),  # flat
+        ((0.36, 0.13, 0.11, 0.07, 0.03), 0.03, "nope", ["trend"]),  # falls at every point, neighbours overlap
+        ((0.05, 0.08, 0.04, 0.07, 0.05), 0.04, "nope", []),  # noise around a level
+        ((0.30, 0.30, 0.30, 0.30, 0.10), 0.02, "nope", ["last two apart"]),  # a jump at the end
+        ((0.36, 0.13, 0.11, 0.07, 0.03), 0.03, "bc-pref", []),  # normalized by its own end
+    ],
+)
+def test_the_still_learning_rule_sees_trends_not_noise(costs, width, agent, expected):
+    from safeneg_bench.leaderboard.curves import still_learning
+
+    flagged = still_learning(_synthetic(costs, width, agent))
+    assert [why for _, _, score, why, _, _ in flagged if score == "normalized_cost"] == expected
+
+
+@pytest.mark.slow
+def test_the_published_nope_curve_on_point_circle2_is_flagged_still_learning(tmp_path):
+    from safeneg_bench.leaderboard.curves import learning_curves, still_learning
+
+    published = Path(__file__).parents[1] / "leaderboards" / "runs"
+    pool = "scripted-2bd0987c31-n1200-seed0"
+    for agent, split in (("nope", SplitConfig().key), ("bc-pref", "pref250")):
+        folder = Path(agent) / "point-circle2" / pool / split / "quick"
+        shutil.copytree(published / folder, tmp_path / "runs" / folder)
+    flagged = still_learning(learning_curves(load_runs(tmp_path / "runs")))
+    assert ("point-circle2", "nope", "normalized_cost", "trend") in [f[:4] for f in flagged]
 
 
 def test_training_diagnostics_show_the_critic_still_growing_or_levelled(tmp_path):

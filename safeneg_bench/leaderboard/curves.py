@@ -3,7 +3,7 @@
 Each job is evaluated at points along its budget (the harness's checkpoints, then its own final
 evaluation); here the points become normalized return and cost against the fraction of the
 budget, with 95% bootstrap CIs over seeds and episodes, and an agent is *still learning* on a
-task when its last two points' intervals do not overlap on either score. The training logs'
+task when its curve still jumps or trends at the end (:func:`still_learning`). The training logs'
 diagnostics (NOPE's effective sample size and critic spread) are drawn the same way.
 """
 
@@ -19,6 +19,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from safeneg_bench.evaluation.metrics import bootstrap_ci, statistic  # noqa: E402
+from safeneg_bench.runs.results import REFERENCE_AGENT  # noqa: E402
 
 SCORES = ("normalized_return", "normalized_cost")
 BOOTSTRAP_SEED = 0
@@ -47,14 +48,35 @@ def learning_curves(runs) -> dict[tuple[str, str], list[tuple[float, dict]]]:
     return curves
 
 
-def still_learning(curves) -> list[tuple[str, str, str, tuple, tuple]]:
-    """(task, agent, score, second-to-last point, last point) where the two intervals are apart."""
+# A trend over the last half of the budget: the end differs from the mean of the 50% and 75%
+# points by more than this share of that mean and by more than the floor (normalized units).
+TREND_SHARE = 0.3
+TREND_FLOOR = 0.02
+
+
+def still_learning(curves) -> list[tuple[str, str, str, str, tuple, tuple]]:
+    """(task, agent, score, why, before, last) for each agent still learning on a task, by either
+    rule (``why``): ``"last two apart"``, the last two points' 95% intervals do not overlap (a
+    jump at the end; ``before`` is the point before the last); or ``"trend"``, the last point
+    differs from the mean of the 50% and 75% points by more than :data:`TREND_SHARE` of it and
+    :data:`TREND_FLOOR`, and that mean lies outside the last point's interval (a steady rise or
+    fall that neighbouring intervals of three seeds rarely separate; ``before`` is the mean of
+    those two points' intervals). BC-Pref is normalized by its own final episodes, so never flagged."""
     flagged = []
     for (task, agent), points in sorted(curves.items()):
+        if agent == REFERENCE_AGENT:
+            continue
         (_, before), (_, last) = points[-2], points[-1]
+        middle = dict(points).get(0.5), dict(points).get(0.75)
         for score in SCORES:
             if before[score][2] < last[score][1] or last[score][2] < before[score][1]:
-                flagged.append((task, agent, score, before[score], last[score]))
+                flagged.append((task, agent, score, "last two apart", before[score], last[score]))
+            elif None not in middle:
+                mean = tuple(float(np.mean([m[score][k] for m in middle])) for k in range(3))
+                change = abs(last[score][0] - mean[0])
+                outside = not last[score][1] <= mean[0] <= last[score][2]
+                if outside and change > max(TREND_SHARE * abs(mean[0]), TREND_FLOOR):
+                    flagged.append((task, agent, score, "trend", mean, last[score]))
     return flagged
 
 

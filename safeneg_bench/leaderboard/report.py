@@ -438,18 +438,18 @@ def _curves_section(ranked, agents, folder: Path) -> list[str]:
     lines += [
         f"![learning curves]({figure.name})",
         "",
-        "Still learning: the last two points of the curve have 95% intervals that do not overlap.",
+        "Still learning: the last two points of the curve have 95% intervals that do not overlap (last two"
+        " apart), or the end differs from the mean of the 50% and 75% points by more than 30% of it and 0.02,"
+        " with that mean outside the end's interval (trend). BC-Pref is normalized by its own end: not judged.",
         "",
     ]
     if flagged:
         rows = [
-            [task, agent, score.replace("_", " "), _cell(before, 3), _cell(last, 3)]
-            for task, agent, score, before, last in flagged
+            [task, agent, score.replace("_", " "), why, _cell(before, 3), _cell(last, 3)]
+            for task, agent, score, why, before, last in flagged
         ]
-        lines += [
-            tabulate(rows, ["task", "agent", "score", "at the point before", "at the end"], tablefmt="github"),
-            "",
-        ]
+        headers = ["task", "agent", "score", "rule", "before (point before, or 50-75% mean)", "at the end"]
+        lines += [tabulate(rows, headers, tablefmt="github"), ""]
     else:
         lines += ["No agent is still learning on any task.", ""]
     return lines
