@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from safeneg_bench.data import zoo
-from safeneg_bench.data.sources import record_episodes
+from safeneg_bench.data.sources import default_pool, record_episodes
 from safeneg_bench.tasks import get_task
 
 
@@ -174,9 +174,12 @@ def test_the_committed_zoo_matches_its_manifest():
             assert key in entry
     total = sum((zoo.ZOO_DIR / e["file"]).stat().st_size for e in manifest["checkpoints"])
     assert total < 5_000_000
-    for task in tasks:  # from safe to far beyond the task's cost limit
-        kappa = get_task(task).kappa
-        costs = [e["mean_cost"] for e in manifest["checkpoints"] if e["task"] == task]
+    for task in [t for t in sorted(tasks) if default_pool(t)[0] == "zoo"]:  # a default pool's checkpoints
+        # span from safe to far beyond the task's cost limit
+        kappa, runs = get_task(task).kappa, zoo.POOL_RUNS.get(task)
+        costs = [
+            e["mean_cost"] for e in manifest["checkpoints"] if e["task"] == task and (not runs or e["run"] in runs)
+        ]
         assert min(costs) <= kappa and max(costs) >= 2.5 * kappa
 
 
