@@ -6,14 +6,18 @@ axis (``StackedLinear``, ``mlp(..., generators=...)``, ``Normalizer(dim, seeds=K
 [K, B, ...] that hold one batch per seed. A stacked module's state is that of its single-seed
 twin with the seed axis in front (shared tensors, such as action bounds, without it), so
 :func:`load_seed` copies seed k into the twin, which then acts, saves and loads as usual.
+Training computes each seed's losses with :func:`per_seed`, as a stack of one computes them, so
+a seed's numbers are the same bit for bit whatever stack it trains in.
 """
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import dataclasses
 import math
 import random
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -36,10 +40,107 @@ def seed_generators(seeds: Sequence[int], device: str | torch.device = "cpu") ->
     return [torch.Generator(device=device).manual_seed(int(seed)) for seed in seeds]
 
 
+_SEED: contextvars.ContextVar[int | None] = contextvars.ContextVar("seed", default=None)
+# torch's CPU allocator aligns every tensor to 64 bytes; matrix kernels take other code paths on
+# storage that starts elsewhere, and round differently there.
+_ALIGNMENT = 64
+
+
+def _laid_out_alone(part: torch.Tensor) -> torch.Tensor:
+    """A seed's part of a stacked tensor where its own allocation would put it: as it is if it
+    starts on an allocation boundary, else a copy."""
+    return part if part.data_ptr() % _ALIGNMENT == 0 else part.clone()
+
+
+@contextlib.contextmanager
+def only_seed(k: int) -> Iterator[None]:
+    """Inside, stacked modules compute seed k alone: they read its part [1, ...] of each stacked
+    parameter and buffer (:func:`seed_part`) and take inputs [1, ...]."""
+    if _SEED.get() is not None:
+        raise RuntimeError(f"only_seed({k}) inside only_seed({_SEED.get()})")
+    token = _SEED.set(k)
+    try:
+        yield
+    finally:
+        _SEED.reset(token)
+
+
+def seed_part(tensor: torch.Tensor) -> torch.Tensor:
+    """A stacked module's parameter or buffer [K, ...]: all of it, or inside :func:`only_seed`
+    the seed's part [1, ...], laid out as a stack of one lays it out."""
+    k = _SEED.get()
+    return tensor if k is None else _laid_out_alone(tensor[k : k + 1])
+
+
+def _seed_count(value) -> int | None:
+    if isinstance(value, (torch.Tensor, list)):
+        return len(value)
+    if isinstance(value, dict):
+        value = list(value.values())
+    elif dataclasses.is_dataclass(value) and not isinstance(value, type):
+        value = [getattr(value, field.name) for field in dataclasses.fields(value)]
+    else:
+        return None
+    return next((n for n in map(_seed_count, value) if n is not None), None)
+
+
+def _part(value, k: int):
+    """Seed k's part of a per-seed argument of :func:`per_seed`."""
+    if isinstance(value, torch.Tensor):
+        return _laid_out_alone(value[k : k + 1])
+    if isinstance(value, list):
+        return [value[k]]
+    if isinstance(value, dict):
+        return {key: _part(item, k) for key, item in value.items()}
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return dataclasses.replace(
+            value, **{field.name: _part(getattr(value, field.name), k) for field in dataclasses.fields(value)}
+        )
+    return value
+
+
+def _restacked(parts: list):
+    first = parts[0]
+    if first is None:
+        return None
+    if isinstance(first, torch.Tensor):
+        return torch.cat(parts)
+    if isinstance(first, tuple):
+        return tuple(_restacked(list(items)) for items in zip(*parts))
+    if isinstance(first, dict):
+        return {key: _restacked([part[key] for part in parts]) for key in first}
+    raise TypeError(f"per_seed: a result of type {type(first).__name__}, expected tensors, tuples, dicts or None")
+
+
+def per_seed(function: Callable, *args):
+    """``function(*args)`` for a stack of K seeds, computed seed by seed as a stack of one computes
+    it, then stacked again: the seeds' results along the first axis.
+
+    Seed k's call runs inside :func:`only_seed` on seed k's part of each argument: a tensor's
+    [k:k+1] (laid out as its own tensor would be), a list's [item k] (one item per seed, such as
+    generators), a dict's or dataclass's fields part by part; other values pass unchanged. K is
+    the length of the first tensor or list among the arguments. ``function`` returns tensors
+    [1, ...] (or tuples or dicts of them, or None). Over a whole stack, one kernel's rounding
+    depends on K (a batched matrix product with one output column; an activation whose
+    vectorized and scalar loops round differently, each seed's elements falling in one or the
+    other by K): computed alone, a seed's numbers depend on its own inputs only. A result that
+    carries a gradient should be a loss that only ``backward`` reads, so that each seed's graph,
+    its backward included, stays within its own call."""
+    count = next((n for n in map(_seed_count, args) if n is not None), None)
+    if count is None:
+        raise TypeError("per_seed: no tensor or list among the arguments gives the number of seeds")
+    results = []
+    for k in range(count):
+        with only_seed(k):
+            results.append(function(*(_part(arg, k) for arg in args)))
+    return _restacked(results)
+
+
 class StackedLinear(nn.Module):
     """K independent ``nn.Linear(in_features, out_features)``, one per seed: x [K, ..., in] ->
-    [K, ..., out]. Seed k's slice (weight [k]: [out, in], bias [k]: [1, out]) is initialised exactly
-    as ``nn.Linear`` initialises itself, drawn from ``generators[k]``."""
+    [K, ..., out], or inside :func:`only_seed` seed k's layer alone, x [1, ..., in]. Seed k's slice
+    (weight [k]: [out, in], bias [k]: [1, out]) is initialised exactly as ``nn.Linear`` initialises
+    itself, drawn from ``generators[k]``."""
 
     def __init__(self, in_features: int, out_features: int, generators: Sequence[torch.Generator], bias: bool = True):
         super().__init__()
@@ -57,8 +158,8 @@ class StackedLinear(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         rows = x.reshape(x.shape[0], -1, x.shape[-1])  # [K, N, in]: one batched matrix product
-        weight = self.weight.transpose(1, 2)
-        out = torch.bmm(rows, weight) if self.bias is None else torch.baddbmm(self.bias, rows, weight)
+        weight = seed_part(self.weight).transpose(1, 2)
+        out = torch.bmm(rows, weight) if self.bias is None else torch.baddbmm(seed_part(self.bias), rows, weight)
         return out.reshape(*x.shape[:-1], self.out_features)
 
 
@@ -77,7 +178,7 @@ def weight_product(layer: nn.Module, x: torch.Tensor, columns: slice = slice(Non
     :class:`StackedLinear` ([K, ..., in]): the layer's Jacobian applied to a tangent."""
     if isinstance(layer, StackedLinear):
         rows = x.reshape(x.shape[0], -1, x.shape[-1])
-        return torch.bmm(rows, layer.weight[:, :, columns].transpose(1, 2)).reshape(*x.shape[:-1], -1)
+        return torch.bmm(rows, seed_part(layer.weight)[:, :, columns].transpose(1, 2)).reshape(*x.shape[:-1], -1)
     return x @ layer.weight[:, columns].T
 
 
@@ -138,7 +239,7 @@ class Normalizer(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.stacked:  # seed k's statistics for seed k's rows
             shape = (x.shape[0], *(1,) * (x.ndim - 2), x.shape[-1])
-            return (x - self.mean.view(shape)) / self.std.view(shape)
+            return (x - seed_part(self.mean).view(shape)) / seed_part(self.std).view(shape)
         return (x - self.mean) / self.std
 
 
@@ -239,7 +340,8 @@ class SeedStack:
     ``data`` holds each seed's :class:`AgentData` (a seed's split is its own), and it returns
     one training log per seed; then ``seed_agent(k)`` is seed k as a single-seed agent of its
     own (copies of that seed's modules), whose act, save and load are those of a fitted agent.
-    The agent's single-seed ``fit`` is a stack of one (this class's), so there is one training
+    Its losses are computed with :func:`per_seed`, so that a seed trains alike in any stack. The
+    agent's single-seed ``fit`` is a stack of one (this class's), so there is one training
     loop; at a checkpoint inside ``fit`` the agent acts as its seed as it stands."""
 
     def fit(self, data, budget, seed: int, *, device: str = "cpu", progress: bool = False, on_checkpoint=None):
