@@ -24,6 +24,7 @@ from safeneg_bench.agents.nn import (
     load_seed,
     log_steps,
     mlp,
+    per_seed,
     save_checkpoint,
     seed_generators,
     training_steps,
@@ -103,9 +104,13 @@ class BC(SeedStack):
         rngs = [np.random.default_rng(seed) for seed in seeds]
         optimizer = torch.optim.Adam(self.actor.parameters(), lr=self.config.learning_rate)
         logs, logged = [[] for _ in seeds], log_steps(budget.updates)
+
+        def mse(obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+            return ((self.actor(obs) - actions) ** 2).mean(dim=(1, 2))
+
         for step in training_steps(budget, f"{self.name} fit", progress, on_checkpoint):
             batch = steps.sample(rngs, self.config.batch_size)  # [K, B]
-            losses = ((self.actor(steps["observations"][batch]) - steps["actions"][batch]) ** 2).mean(dim=(1, 2))
+            losses = per_seed(mse, steps["observations"][batch], steps["actions"][batch])
             optimizer.zero_grad(set_to_none=True)
             losses.sum().backward()  # the seeds share no parameter: each gets its own loss's gradient
             optimizer.step()
