@@ -54,7 +54,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from safeneg_bench.agents.nn import SeedSteps, linear, log_steps, seed_generators, training_steps
+from safeneg_bench.agents.nn import SeedSteps, linear, log_steps, per_seed, seed_generators, training_steps
 from safeneg_bench.agents.policies import ActorAgent, TanhGaussianActor, weighted_bc_loss
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.data.views import AgentData
@@ -190,34 +190,51 @@ class DWBC(ActorAgent):
         )
         disc_opt = torch.optim.Adam(self.discriminator.parameters(), lr=cfg.learning_rate)
 
-        def score(key: str) -> tuple[torch.Tensor, torch.Tensor]:
-            """d and log pi of a batch of each seed's rows of D_N or D_U, [K, B] each."""
+        def batch(key: str) -> list[torch.Tensor]:
+            """A batch of each seed's rows of D_N or D_U: observations and actions, [K, B, ...]."""
             rows = parts[key].sample(rngs, cfg.batch_size)
-            obs, act = parts[key]["observations"][rows], parts[key]["actions"][rows]
+            return [parts[key]["observations"][rows], parts[key]["actions"][rows]]
+
+        def score(obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            """d and log pi of a seed's batch, [1, B] each."""
             log_pi = self.actor.log_prob_per_dim(obs, act)
             d = self.discriminator(self.actor.normalizer(obs), act, rescale_log_pi(log_pi, cfg.log_pi_range))
             return d, log_pi.sum(-1)
+
+        def losses(union_obs, union_act, neg_obs=None, neg_act=None) -> dict[str, torch.Tensor]:
+            """One seed's policy loss (and, given D_N rows, discriminator loss), [1] each. The
+            weights are detached: the discriminator's step leaves them as they are."""
+            d_union, log_pi_union = score(union_obs, union_act)
+            weights = policy_weights(d_union, cfg.alpha, cfg.eta)
+            out = {
+                "policy": weighted_bc_loss(log_pi_union, weights),
+                "weight_mean": weights.mean(-1),
+                "weight_std": weights.std(-1),
+            }
+            if neg_obs is not None:
+                out["discriminator"] = pu_loss(score(neg_obs, neg_act)[0], d_union, cfg.eta)
+            return out
 
         every = self.schedule(cfg, budget.updates)["discriminator_every"]
         logs, logged = [[] for _ in seeds], log_steps(budget.updates)
         disc_loss = torch.full((len(seeds),), float("nan"))
         for step in training_steps(budget, f"{self.name} fit", progress, on_checkpoint):
-            d_union, log_pi_union = score("U")
+            union = batch("U")
             # The discriminator learns on every `every`-th iteration only (1-based count; schedule).
             # D_N enters nothing else, so it is sampled only then.
-            if step % every == 0:
-                d_neg, _ = score("N")
-                disc_loss = pu_loss(d_neg, d_union, cfg.eta)  # [K]: the seeds share no parameter
+            learns = step % every == 0
+            out = per_seed(losses, *union, *(batch("N") if learns else ()))
+            if learns:
+                disc_loss = out["discriminator"]  # [K]: the seeds share no parameter
                 disc_opt.zero_grad(set_to_none=True)
                 disc_loss.sum().backward()
                 disc_opt.step()
-            weights = policy_weights(d_union, cfg.alpha, cfg.eta)
-            policy_loss = weighted_bc_loss(log_pi_union, weights)
+            policy_loss = out["policy"]
             policy_opt.zero_grad(set_to_none=True)
             policy_loss.sum().backward()
             policy_opt.step()
             if step in logged:
-                values = zip(*(v.tolist() for v in (policy_loss, disc_loss, weights.mean(-1), weights.std(-1))))
+                values = zip(*(v.tolist() for v in (policy_loss, disc_loss, out["weight_mean"], out["weight_std"])))
                 for log, (policy, disc, mean, std) in zip(logs, values):
                     log.append(
                         {
