@@ -66,6 +66,8 @@ from safeneg_bench.agents.nn import (
     load_seed,
     log_steps,
     mlp,
+    only_seed,
+    per_seed,
     seed_generators,
     training_steps,
 )
@@ -249,20 +251,45 @@ class SafeDICE(ActorAgent):
             rows = [p.starts[r.integers(0, len(p.starts), B)] + o for p, r, o in zip(U.parts, rngs, U.offsets)]
             return torch.as_tensor(np.stack(rows), device=dev)
 
+        def discriminator_loss(neg_obs, neg_act, union_obs, union_act, u, order) -> torch.Tensor:
+            """Item 1 for one seed's batch, [1]."""
+            x_neg, x_union = self._disc_input(neg_obs, neg_act), self._disc_input(union_obs, union_act)
+            shuffled = x_union.gather(1, order[..., None].expand_as(x_union))
+            mixed = torch.cat([interpolate(x_neg, x_union, u), interpolate(shuffled, x_union, u)], dim=1)
+            gan = F.softplus(-self.discriminator(x_neg)).mean((1, 2))
+            gan = gan + F.softplus(self.discriminator(x_union)).mean((1, 2))
+            return gan + cfg.discriminator_gp * gradient_penalty(self.discriminator, mixed, target_norm=1.0)
+
+        def main_losses(obs, actions, nxt, terminals, rewards, s0, neg_obs, neg_next, u) -> dict[str, torch.Tensor]:
+            """Items 4-5 for one seed's batch, [1] each."""
+            adv = self._advantage(rewards, obs, nxt, terminals)
+            norm = self.actor.normalizer
+            smooth_at = torch.cat(
+                [norm(obs), interpolate(norm(neg_obs), norm(obs), u), interpolate(norm(neg_next), norm(nxt), u)], dim=1
+            )
+            nu_loss = (
+                torch.logsumexp(adv, -1)
+                + (1 - cfg.gamma) * self._nu(s0).mean(-1)
+                + cfg.nu_gp * gradient_penalty(self.nu, smooth_at, target_norm=0.0)
+            )
+            actor_loss = weighted_bc_loss(self.actor.log_prob(obs, actions), normalized_weights(adv))
+            return {"nu_loss": nu_loss, "actor_loss": actor_loss}
+
         logs, logged, losses = [[] for _ in seeds], log_steps(budget.updates), {}
         for step in training_steps(budget, f"{self.name} fit", progress, on_checkpoint):
             if step <= pretrain:  # item 1
                 i_n, i_u = N.sample(rngs, B), U.sample(rngs, B)
-                x_neg = self._disc_input(N["observations"][i_n], N["actions"][i_n])
-                x_union = self._disc_input(U["observations"][i_u], U["actions"][i_u])
                 u = uniform()
                 order = torch.stack([torch.randperm(B, generator=g) for g in noise]).to(dev)
-                shuffled = x_union.gather(1, order[..., None].expand_as(x_union))
-                mixed = torch.cat([interpolate(x_neg, x_union, u), interpolate(shuffled, x_union, u)], dim=1)
-                gan = F.softplus(-self.discriminator(x_neg)).mean((1, 2)) + F.softplus(
-                    self.discriminator(x_union)
-                ).mean((1, 2))
-                loss = gan + cfg.discriminator_gp * gradient_penalty(self.discriminator, mixed, target_norm=1.0)
+                loss = per_seed(
+                    discriminator_loss,
+                    N["observations"][i_n],
+                    N["actions"][i_n],
+                    U["observations"][i_u],
+                    U["actions"][i_u],
+                    u,
+                    order,
+                )
                 disc_opt.zero_grad(set_to_none=True)
                 loss.sum().backward()  # [K]: the seeds share no parameter
                 disc_opt.step()
@@ -273,30 +300,24 @@ class SafeDICE(ActorAgent):
                 # items 4-5
                 i_u, i_n = U.sample(rngs, B), N.sample(rngs, B)
                 s0 = U["observations"][initial_states()]
-                obs, nxt = U["observations"][i_u], U["next_observations"][i_u]
-                adv = self._advantage(rewards[i_u], obs, nxt, U["terminals"][i_u])
-                u = uniform()
-                norm = self.actor.normalizer
-                smooth_at = torch.cat(
-                    [
-                        norm(obs),
-                        interpolate(norm(N["observations"][i_n]), norm(obs), u),
-                        interpolate(norm(N["next_observations"][i_n]), norm(nxt), u),
-                    ],
-                    dim=1,
+                losses = per_seed(
+                    main_losses,
+                    U["observations"][i_u],
+                    U["actions"][i_u],
+                    U["next_observations"][i_u],
+                    U["terminals"][i_u],
+                    rewards[i_u],
+                    s0,
+                    N["observations"][i_n],
+                    N["next_observations"][i_n],
+                    uniform(),
                 )
-                nu_loss = (
-                    torch.logsumexp(adv, -1)
-                    + (1 - cfg.gamma) * self._nu(s0).mean(-1)
-                    + cfg.nu_gp * gradient_penalty(self.nu, smooth_at, target_norm=0.0)
-                )
-                actor_loss = weighted_bc_loss(self.actor.log_prob(obs, U["actions"][i_u]), normalized_weights(adv))
                 nu_opt.zero_grad(set_to_none=True)
                 actor_opt.zero_grad(set_to_none=True)
-                (nu_loss + actor_loss).sum().backward()  # disjoint parameters: one backward serves both
+                (losses["nu_loss"] + losses["actor_loss"]).sum().backward()  # disjoint parameters: one backward
                 nu_opt.step()
                 actor_opt.step()
-                losses = {"nu_loss": nu_loss.detach(), "actor_loss": actor_loss.detach()}
+                losses = {key: loss.detach() for key, loss in losses.items()}
             if step in logged:
                 for k, log in enumerate(logs):
                     log.append({"update": step, **{key: float(value[k]) for key, value in losses.items()}})
@@ -307,16 +328,16 @@ class SafeDICE(ActorAgent):
     def _reward_table(self, U: SeedSteps) -> torch.Tensor:
         """Items 2-3 for each seed over its whole D_U: alpha and the standardized reward of every
         row (aligned with U's rows); alpha and the reward statistics are kept per seed."""
-        rows, real = U.padded()
-        logits = torch.cat(
-            [
-                self.discriminator(self._disc_input(U["observations"][r], U["actions"][r])).squeeze(-1)
-                for r in rows.split(8192, dim=1)
-            ],
-            dim=1,
-        )
         stats, rewards = [], []
-        for seed_logits in (row[mask] for row, mask in zip(logits, real)):
+        for k in range(len(U.parts)):
+            with only_seed(k):  # a seed's own rows alone, as a stack of one passes over them
+                seed_logits = torch.cat(
+                    [
+                        self.discriminator(self._disc_input(U["observations"][r], U["actions"][r])).squeeze(-1)
+                        for r in U.rows(k).split(8192, dim=1)
+                    ],
+                    dim=1,
+                )[0]
             alpha = safedice_alpha(seed_logits, self.config.alpha_margin)
             raw = safedice_reward(seed_logits, alpha)
             mean, std = float(raw.mean()), float(raw.std(correction=0))

@@ -323,14 +323,9 @@ class SeedSteps:
         ]
         return torch.as_tensor(np.stack(rows), device=self.device)
 
-    def padded(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """Every row of every seed, [K, N_max] (shorter parts padded with their last row), and the
-        mask of the real ones: for a pass over all of each seed's data."""
-        longest = max(part.num_steps for part in self.parts)
-        index = np.arange(longest)
-        rows = [np.minimum(index, part.num_steps - 1) + o for part, o in zip(self.parts, self.offsets)]
-        mask = [index < part.num_steps for part in self.parts]
-        return torch.as_tensor(np.stack(rows), device=self.device), torch.as_tensor(np.stack(mask), device=self.device)
+    def rows(self, k: int) -> torch.Tensor:
+        """Every row of seed k's part, [1, N_k]: for a pass over all of its data."""
+        return torch.arange(self.parts[k].num_steps, device=self.device)[None] + int(self.offsets[k])
 
 
 class SeedStack:
