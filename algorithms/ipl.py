@@ -45,8 +45,10 @@ from safeneg_bench.agents.nn import (
     load_seed,
     log_steps,
     mlp,
+    per_seed,
     save_checkpoint,
     seed_generators,
+    seed_part,
     training_steps,
 )
 from safeneg_bench.agents.preference import (
@@ -124,13 +126,13 @@ class GaussianActor(nn.Module):
         super().__init__()
         self.normalizer = Normalizer(obs_dim, _seeds(generators))
         self.net = mlp(obs_dim, act_dim, hidden, output_activation=nn.Tanh, generators=generators)
-        self.log_std = nn.Parameter(
-            torch.zeros(act_dim) if generators is None else torch.zeros(len(generators), 1, act_dim)
-        )
+        self.stacked = generators is not None
+        self.log_std = nn.Parameter(torch.zeros(len(generators), 1, act_dim) if self.stacked else torch.zeros(act_dim))
         self.log_std_bounds = (log_std_min, log_std_max)
 
     def forward(self, obs: torch.Tensor) -> torch.distributions.Normal:
-        std = self.log_std.clamp(*self.log_std_bounds).exp()
+        log_std = seed_part(self.log_std) if self.stacked else self.log_std
+        std = log_std.clamp(*self.log_std_bounds).exp()
         return torch.distributions.Normal(self.net(self.normalizer(obs)), std)
 
 
@@ -220,44 +222,49 @@ class IPL(SeedStack):
             replay, replay.new_ones(mask.shape[0], replay.shape[-1])
         )
 
-    def _update(self) -> dict[str, torch.Tensor]:
+    def _value_loss(self, pairs: PreferencePairs, steps: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """1. V: expectile regression on min_i Q_target_i(s, a). One seed's loss [1] and that
+        target [1, N]."""
+        with torch.no_grad():
+            target_q = self.q_target(steps["observations"], steps["actions"]).min(0).values
+        diff = target_q - self.value(steps["observations"])
+        return self._weighted_mean(expectile_loss(diff, self.config.expectile), pairs), target_q
+
+    def _q_loss(self, pairs: PreferencePairs, steps: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """2. Q: Bradley-Terry on r = Q - gamma V(s'), plus the chi-square regularizer. One seed's
+        loss and the std of its implied reward, [1] each."""
         cfg = self.config
-        pairs, steps = self._batch()
-        obs, actions, next_obs = steps["observations"], steps["actions"], steps["next_observations"]
         discount = cfg.gamma * (1 - steps["terminals"])  # a terminal state is absorbing, value 0
-
-        # 1. V: expectile regression on min_i Q_target_i(s, a).
         with torch.no_grad():
-            target_q = self.q_target(obs, actions).min(0).values
-        value_loss = self._weighted_mean(expectile_loss(target_q - self.value(obs), cfg.expectile), pairs)
-        self._step("value", value_loss)
-
-        # 2. Q: Bradley-Terry on r = Q - gamma V(s'), plus the chi-square regularizer.
-        with torch.no_grad():
-            next_v = self.value(next_obs)
+            next_v = self.value(steps["next_observations"])
             if cfg.target_clipping:
                 limit = 1.0 / (cfg.chi2_coeff * (1 - discount))
                 next_v = torch.maximum(torch.minimum(next_v, limit), -limit)
-        reward = self.q(obs, actions) - discount * next_v  # [2, K, N]
+        reward = self.q(steps["observations"], steps["actions"]) - discount * next_v  # [2, 1, N]
         n_pref = 2 * pairs.preferred.batch_size * pairs.preferred.horizon
         preferred_r, non_preferred_r = pairs.split(reward[..., :n_pref])
         preference = bradley_terry_loss(preferred_r, non_preferred_r, pairs.preferred.mask, pairs.non_preferred.mask)
-        q_loss = preference.mean(0) + cfg.chi2_coeff * self._weighted_mean(reward**2, pairs)
-        self._step("q", q_loss)
+        loss = preference.mean(0) + cfg.chi2_coeff * self._weighted_mean(reward**2, pairs)
+        return loss, reward.detach().transpose(0, 1).flatten(1).std(-1)
 
-        # 3. Actor: advantage-weighted regression with clipped weights.
+    def _actor_loss(self, pairs: PreferencePairs, steps: dict, target_q: torch.Tensor) -> torch.Tensor:
+        """3. Actor: advantage-weighted regression with clipped weights; one seed's loss, [1]."""
+        cfg = self.config
+        obs = steps["observations"]
         with torch.no_grad():
             weights = torch.exp((target_q - self.value(obs)) / cfg.beta).clamp(max=cfg.clip_score)
-        log_prob = self.actor(obs).log_prob(actions).sum(-1)
-        self._step("actor", self._weighted_mean(-weights * log_prob, pairs))
+        log_prob = self.actor(obs).log_prob(steps["actions"]).sum(-1)
+        return self._weighted_mean(-weights * log_prob, pairs)
 
-        # 4. Target critics.
-        polyak_update(self.q_target, self.q, cfg.tau)
-        return {  # per seed, [K]
-            "value_loss": value_loss.detach(),
-            "q_loss": q_loss.detach(),
-            "implied_reward_std": reward.detach().transpose(0, 1).flatten(1).std(-1),
-        }
+    def _update(self) -> dict[str, torch.Tensor]:
+        pairs, steps = self._batch()
+        value_loss, target_q = per_seed(self._value_loss, pairs, steps)
+        self._step("value", value_loss)
+        q_loss, reward_std = per_seed(self._q_loss, pairs, steps)
+        self._step("q", q_loss)
+        self._step("actor", per_seed(self._actor_loss, pairs, steps, target_q))
+        polyak_update(self.q_target, self.q, self.config.tau)  # 4. Target critics.
+        return {"value_loss": value_loss.detach(), "q_loss": q_loss.detach(), "implied_reward_std": reward_std}
 
     def _step(self, key: str, loss: torch.Tensor) -> None:
         """One optimizer step on the per-seed losses [K] (the seeds share no parameter)."""
