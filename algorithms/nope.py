@@ -88,6 +88,7 @@ from safeneg_bench.agents.nn import (
     load_seed,
     mlp,
     normal,
+    per_seed,
     save_checkpoint,
     seed_generators,
     training_steps,
@@ -454,13 +455,13 @@ class NOPE(SeedStack):
             soft = (1 - terminals) * soft  # absorbing terminal: value 0
         return {"soft": soft, "a_prime_outside": outside, "target_clipped": clipped, "log_pi": log_pi}
 
-    def _q_loss(self, pairs, generators=None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def _q_loss(self, pairs, generators) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Bradley-Terry loss on implicit-reward segment sums plus lambda * E[r^2] (eqs. 5, 6, 13),
         per seed [K]."""
         cfg = self.config
         obs, next_obs = pairs.flat("observations"), pairs.flat("next_observations")
         actions = self.bounds.to_unit(pairs.flat("actions"))
-        target = self._soft_target(next_obs, pairs.flat("terminals"), generators or self._generators)
+        target = self._soft_target(next_obs, pairs.flat("terminals"), generators)
         q = self.q(obs, actions)
         reward = q - cfg.gamma * target["soft"]  # eq. 13
         preferred_r, non_preferred_r = pairs.split(reward)
@@ -492,7 +493,20 @@ class NOPE(SeedStack):
         return weights, q_values
 
     def _segment_weights(self, segments: SegmentBatch, step: int) -> torch.Tensor:
-        return self._weights(segments, step)[0]
+        return per_seed(self._weights, segments, step)[0]
+
+    def _value_loss(self, segments: SegmentBatch, q_values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """V(s) ~ the expectile of Q over the data's actions at s (in-sample: data actions only):
+        the loss per seed [K] and the advantages Q - V."""
+        diff = q_values - self.value(segments.observations)
+        return masked_mean(expectile_loss(diff, self.config.expectile), segments.mask), diff.detach()
+
+    def _flow_loss(self, segments: SegmentBatch, weights: torch.Tensor, generators) -> torch.Tensor:
+        """The weighted flow-matching loss (eq. 9) per seed, [K]."""
+        actions = self._normalize_actions(segments)
+        return cfm_loss(
+            self.field, segments.observations, actions, segments.mask, weights, self.config.sigma_min, generators
+        )
 
     def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
         """One optimizer step on the per-seed losses [K] (the seeds share no parameter)."""
@@ -506,32 +520,22 @@ class NOPE(SeedStack):
         segments = sample_seed_segments(self._data, self._rngs, cfg.flow_batch_size, cfg.horizon, self.device)
         if step >= self._warmup and self._trains_critic:
             pairs = sample_seed_pairs(self._data, self._rngs, cfg.preference_batch_size, cfg.horizon, self.device)
-            q_loss, stats = self._q_loss(pairs)
+            q_loss, stats = per_seed(self._q_loss, pairs, self._generators)
             self._step(self._q_optimizer, q_loss)
             polyak_update(self.q_target, self.q, cfg.tau)
             self._last.update({f"critic_{k}": v for k, v in stats.items()})
-        weights, q_values = self._weights(segments, step)
+        weights, q_values = per_seed(self._weights, segments, step)
         if q_values is not None and cfg.weighting == "advantage":
-            # V(s) ~ the expectile of Q over the data's actions at s (in-sample: data actions only).
-            diff = q_values - self.value(segments.observations)
-            value_loss = masked_mean(expectile_loss(diff, cfg.expectile), segments.mask)
+            value_loss, advantage = per_seed(self._value_loss, segments, q_values)
             self._step(self._value_optimizer, value_loss)
             self._last["value_loss"] = value_loss.detach()
-            self._last["advantage"] = diff.detach()
+            self._last["advantage"] = advantage
             self._last["segment_mask"] = segments.mask
-        flow_loss = cfm_loss(
-            self.field,
-            segments.observations,
-            self._normalize_actions(segments),
-            segments.mask,
-            weights,
-            cfg.sigma_min,
-            self._generators,
-        )
+        flow_loss = per_seed(self._flow_loss, segments, weights, self._generators)
         self._step(self._flow_optimizer, flow_loss)
         self._last["flow_loss"] = flow_loss.detach()
         self._last["weights"] = weights
-        self._ess_sum = self._ess_sum + effective_sample_size(weights)
+        self._ess_sum = self._ess_sum + per_seed(effective_sample_size, weights)
         self._ess_count += 1
 
     @torch.no_grad()
@@ -543,7 +547,7 @@ class NOPE(SeedStack):
         weights = last["weights"]
         columns = {
             "ess": self._ess_sum / max(self._ess_count, 1),
-            "ess_last": effective_sample_size(weights),
+            "ess_last": per_seed(effective_sample_size, weights),
             "weight_max": weights.max(-1).values * weights.shape[-1],
             "flow_loss": last["flow_loss"],
         }
@@ -555,7 +559,8 @@ class NOPE(SeedStack):
                 pairs = sample_seed_pairs(
                     self._data, self._log_rngs, cfg.preference_batch_size, cfg.horizon, self.device
                 )
-                last.update({f"critic_{k}": v for k, v in self._q_loss(pairs, self._log_generators)[1].items()})
+                stats = per_seed(self._q_loss, pairs, self._log_generators)[1]
+                last.update({f"critic_{k}": v for k, v in stats.items()})
             columns.update(q_loss=last["critic_loss"], preference_loss=last["critic_preference_loss"])
         if "advantage" in last:
             columns["value_loss"] = last["value_loss"]
