@@ -117,6 +117,7 @@ def test_run_resume_leaderboard_end_to_end(tmp_path):
     forged = next(out.glob("bc-union/**/seed0.json"))
     record = json.loads(forged.read_text())
     record["episodes"][0]["cost"] += 1.0
+    record["curve"][-1]["costs"][0] += 1.0  # the curve's last point is the result's own episodes
     forged.write_text(json.dumps(record))
     failed = cli("verify", forged, check=False)
     assert failed.returncode == 1 and "replays as" in failed.stdout and str(forged) in failed.stdout
