@@ -22,10 +22,14 @@ torch.set_num_threads(1)
 TINY_SPLIT = SplitConfig(n_neg=4, n_union=8, union_neg_fraction=0.5)
 
 
-@pytest.fixture(autouse=True)
-def _isolated_data_dir(tmp_path_factory, monkeypatch):
-    # Tests never touch the user's pool cache.
-    monkeypatch.setenv("SAFENEG_DATA_DIR", str(tmp_path_factory.getbasetemp() / "pools"))
+@pytest.fixture(scope="session", autouse=True)
+def _isolated_data_dir(tmp_path_factory):
+    # Tests never touch the user's pool cache (each xdist worker has a base temp of its own). Set
+    # for the whole session: module- and session-scoped fixtures that build pools are set up
+    # before any test's own fixtures.
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("SAFENEG_DATA_DIR", str(tmp_path_factory.getbasetemp() / "pools"))
+        yield
 
 
 @pytest.fixture(scope="session")
