@@ -223,7 +223,9 @@ def test_ctrl_c_keeps_finished_jobs_and_exits_at_once(tmp_path):
     assert {p: p.stat().st_mtime_ns for p in finished} == finished
     assert not list(out.rglob(".*.claim"))
     time.sleep(2)  # no job process outlives its sweep
-    assert subprocess.run(["pgrep", "-f", "HangsInFit"], capture_output=True).stdout == b""
+    # Matched by this sweep's own output folder: another test run on this machine (another
+    # checkout's) may have a HangsInFit sweep of its own going.
+    assert subprocess.run(["pgrep", "-f", str(out)], capture_output=True).stdout == b""
 
 
 def test_two_sweeps_never_run_the_same_job(tmp_path):
