@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import TINY_SPLIT
+from conftest import TINY_DATA, TINY_SPLIT
 
 from helpers import toy_agent_data
 from safeneg_bench.agents.protocol import Budget
@@ -17,11 +17,9 @@ from safeneg_bench.algorithms.safedice import SafeDICE, SafeDICEConfig
 from safeneg_bench.errors import InputError
 from safeneg_bench.evaluation.rollout import evaluate
 from safeneg_bench.runs.results import read_result
-from safeneg_bench.runs.runner import DataConfig, Job, RunSettings, _train_and_evaluate, job_path, run_job, run_jobs
-from safeneg_bench.runs.sweep import run_sweep
+from safeneg_bench.runs.runner import Job, RunSettings, _train_and_evaluate, job_path, run_job, run_jobs
 from safeneg_bench.tasks import get_task
 
-TINY_DATA = DataConfig("contrast", 30, 0)
 SEEDS = [0, 1, 2]
 UPDATES = 300
 # Rounding differs between one seed's and a stack's matrix products, and a few hundred updates
@@ -103,10 +101,8 @@ def test_stacked_seeds_train_and_act_as_separate_runs(name, seed_data, tmp_path)
 
 
 @pytest.mark.slow
-def test_a_sweep_trains_the_seeds_of_a_job_together_and_files_each_as_its_own(tmp_path):
-    settings = RunSettings(tmp_path / "stacked", "smoke", data=TINY_DATA)
-    jobs = [Job("bc-union", "point-circle2", seed, TINY_SPLIT) for seed in (0, 1)]
-    outcome = run_sweep(jobs, settings, workers=2, log=lambda line: None)
+def test_a_sweep_trains_the_seeds_of_a_job_together_and_files_each_as_its_own(tmp_path, tiny_sweep):
+    jobs, settings, outcome = tiny_sweep(2)  # BC-Union seeds 0 and 1, two workers
     assert len(outcome.ok) == 2 and len(outcome.references) == 2 and not outcome.failed
     task = get_task("point-circle2")
     for job in jobs + [job.reference() for job in jobs]:

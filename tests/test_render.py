@@ -11,12 +11,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from safeneg_bench.data import SplitConfig
-from safeneg_bench.data.sources import DataConfig
 from safeneg_bench.errors import BenchError
 from safeneg_bench.evaluation.traces import GL_BACKENDS, prepare_gl, render_result
 from safeneg_bench.runs.results import read_result
-from safeneg_bench.runs.runner import Job, RunSettings, job_path, run_job
 
 PROBE = "from safeneg_bench.evaluation.traces import prepare_gl; print(prepare_gl())"
 
@@ -40,11 +37,8 @@ def _backend() -> tuple[str | None, str]:
 
 
 @pytest.fixture(scope="module")
-def result_path(tmp_path_factory):
-    settings = RunSettings(out=tmp_path_factory.mktemp("runs"), profile="smoke", data=DataConfig("contrast", 30))
-    job = Job("bc-pref", "point-circle2", 0, SplitConfig(n_neg=4, n_union=8, union_neg_fraction=0.5))
-    assert run_job(job, settings).status == "ok"
-    return job_path(job, settings)
+def result_path(tiny_store):
+    return tiny_store.result("bc-pref")
 
 
 def test_render_writes_a_playable_gif_of_the_recorded_episode(result_path, tmp_path):

@@ -9,16 +9,14 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import TINY_DATA, TINY_SPLIT
 
 from helpers import TINY, alive, descendants
 from safeneg_bench.data import SplitConfig
 from safeneg_bench.runs import sweep as sweep_module
 from safeneg_bench.runs.ablations import ABLATIONS, ablation_splits
-from safeneg_bench.runs.runner import DataConfig, Job, RunSettings, job_path
+from safeneg_bench.runs.runner import Job, RunSettings, job_path
 from safeneg_bench.runs.sweep import run_sweep
-
-TINY_DATA = DataConfig("contrast", 30, 0)
-TINY_SPLIT = SplitConfig(n_neg=4, n_union=8, union_neg_fraction=0.5)
 
 
 def _episodes(out: Path) -> dict:
@@ -35,14 +33,13 @@ def test_ablation_grids_vary_one_field():
 
 
 @pytest.mark.slow
-def test_two_workers_give_the_same_results_as_one(tmp_path):
-    jobs = [Job("bc-union", "point-circle2", seed, TINY_SPLIT) for seed in (0, 1)]
+def test_two_workers_give_the_same_results_as_one(tiny_sweep):
+    stores = []
     for workers in (1, 2):
-        outcome = run_sweep(
-            jobs, RunSettings(tmp_path / f"w{workers}", "smoke", data=TINY_DATA), workers=workers, log=lambda line: None
-        )
+        _, settings, outcome = tiny_sweep(workers)
         assert len(outcome.ok) == 2 and len(outcome.references) == 2 and not outcome.failed
-    assert _episodes(tmp_path / "w1") == _episodes(tmp_path / "w2")
+        stores.append(settings.out)
+    assert _episodes(stores[0]) == _episodes(stores[1])
 
 
 @pytest.mark.slow
@@ -96,11 +93,11 @@ MISBEHAVING = Path(__file__).parent / "misbehaving_agents.py"
 
 
 @pytest.mark.slow
-def test_ray_backend_against_a_local_ray_instance(tmp_path):
+def test_ray_backend_against_a_local_ray_instance(tmp_path, tiny_sweep):
     ray = pytest.importorskip("ray")
+    jobs, local_settings, local = tiny_sweep(1)  # the same jobs, run locally by one worker
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
-        jobs = [Job("bc-union", "point-circle2", seed, TINY_SPLIT) for seed in (0, 1)]
         hangs = Job(f"{MISBEHAVING}:HangsInFit", "point-circle2", 0, TINY_SPLIT)
         outcome = run_sweep(
             [hangs, *jobs],
@@ -113,9 +110,8 @@ def test_ray_backend_against_a_local_ray_instance(tmp_path):
         assert outcome.failed == [(hangs, "timed out after 60 s (--job-timeout)")]
     finally:
         ray.shutdown()
-    local = run_sweep(jobs, RunSettings(tmp_path / "local", "smoke", data=TINY_DATA), workers=1, log=lambda line: None)
     assert len(local.ok) == 2
-    local_episodes = _episodes(tmp_path / "local")
+    local_episodes = _episodes(local_settings.out)
     assert {path: episodes for path, episodes in _episodes(tmp_path / "ray").items() if path in local_episodes} == (
         local_episodes
     )

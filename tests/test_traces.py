@@ -11,30 +11,20 @@ import pytest
 from PIL import Image
 
 from safeneg_bench.agents.process import AgentProcess
-from safeneg_bench.data import SplitConfig
 from safeneg_bench.data.cards import write_card
-from safeneg_bench.data.sources import DataConfig
 from safeneg_bench.evaluation.rollout import evaluate
 from safeneg_bench.evaluation.traces import load_traces, record_traces, replay_pool, save_traces
 from safeneg_bench.leaderboard.behaviour import navigation_grid, speed_figure
 from safeneg_bench.leaderboard.report import write_leaderboard
 from safeneg_bench.runs.results import Result, read_result, write_result
-from safeneg_bench.runs.runner import Job, RunSettings, job_path, run_job
 from safeneg_bench.tasks import get_task
 from safeneg_bench.tasks.navigation.world import SIGWALL_LOCATE
 
-TINY = SplitConfig(n_neg=4, n_union=8, union_neg_fraction=0.5)
-
 
 @pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory):
+def tiny_run(tiny_store):
     """A real smoke-profile store: BC-Union and its BC-Pref reference on Point-Circle2, seed 0."""
-    out = tmp_path_factory.mktemp("runs")
-    settings = RunSettings(out=out, profile="smoke", data=DataConfig("contrast", 30))
-    jobs = [Job("bc-pref", "point-circle2", 0, TINY), Job("bc-union", "point-circle2", 0, TINY)]
-    for job in jobs:
-        assert run_job(job, settings).status == "ok"
-    return out, [job_path(job, settings) for job in jobs]
+    return tiny_store.out, [tiny_store.result("bc-pref"), tiny_store.result("bc-union")]
 
 
 def test_traces_are_the_evaluated_episodes(tiny_run):
