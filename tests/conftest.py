@@ -9,6 +9,9 @@ import os
 # One thread per process, subprocesses of the CLI tests included: two cores shared by pytest and
 # the sweeps' workers are slowed, not sped up, by more.
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+# Pools built in their own process, for the same reason (the tests that check parallel builds ask
+# for workers themselves).
+os.environ.setdefault("SAFENEG_POOL_WORKERS", "1")
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402

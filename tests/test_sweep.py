@@ -90,6 +90,9 @@ def test_sigkilled_sweep_resumes_with_every_job_done_once(tmp_path):
 
 
 MISBEHAVING = Path(__file__).parent / "misbehaving_agents.py"
+# The timeout of the sweeps with a hanging agent, which every other job of theirs must beat: with
+# the suite's other process on the same 2 cores, a real smoke job took up to a minute.
+JOB_TIMEOUT = 120
 
 
 @pytest.mark.slow
@@ -103,11 +106,11 @@ def test_ray_backend_against_a_local_ray_instance(tmp_path, tiny_sweep):
             [hangs, *jobs],
             RunSettings(tmp_path / "ray", "smoke", data=TINY_DATA),
             backend="ray",
-            job_timeout=60,
+            job_timeout=JOB_TIMEOUT,
             log=lambda line: None,
         )
         assert len(outcome.ok) == 2
-        assert outcome.failed == [(hangs, "timed out after 60 s (--job-timeout)")]
+        assert outcome.failed == [(hangs, f"timed out after {JOB_TIMEOUT} s (--job-timeout)")]
     finally:
         ray.shutdown()
     assert len(local.ok) == 2
@@ -143,13 +146,13 @@ def test_an_agent_that_exits_dies_or_hangs_fails_its_job_alone(tmp_path):
     ]
     jobs.append(Job("bc-union", "point-circle2", 0, TINY_SPLIT))
     outcome = run_sweep(
-        jobs, RunSettings(tmp_path, "smoke", data=TINY_DATA), workers=2, job_timeout=60, log=lambda line: None
+        jobs, RunSettings(tmp_path, "smoke", data=TINY_DATA), workers=2, job_timeout=JOB_TIMEOUT, log=lambda line: None
     )
     reasons = dict((job.agent.rpartition(":")[2], reason) for job, reason in outcome.failed)
     assert reasons == {
         "ExitsInFit": "SystemExit: 0",
         "DiesInFit": "the agent's process exited with code 3 during fit",
-        "HangsInFit": "timed out after 60 s (--job-timeout)",
+        "HangsInFit": f"timed out after {JOB_TIMEOUT} s (--job-timeout)",
         "BadTrainLog": reasons["BadTrainLog"],
     }
     assert "integer 'update'" in reasons["BadTrainLog"]
