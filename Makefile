@@ -3,6 +3,10 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+# The test suite in two processes (pytest-xdist), one per core of the project's machines: its
+# end-to-end tests start processes of their own. worksteal hands a process that runs out of tests
+# some of the other's, so neither waits on the other at the end.
+PARALLEL := -n 2 --dist worksteal
 
 .PHONY: demo test test-fast lint format bench clean
 
@@ -18,7 +22,7 @@ demo: $(STAMP)
 	$(VENV)/bin/safeneg-bench demo
 
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q $(PARALLEL)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
@@ -29,7 +33,7 @@ format: $(STAMP)
 	$(VENV)/bin/ruff format .
 
 test-fast: $(STAMP)
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -m "not slow" $(PARALLEL)
 
 bench: $(STAMP)
 	$(PY) -m pytest -q benchmarks --benchmark-only --benchmark-columns=mean,stddev,rounds
