@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import TINY_DATA, TINY_SPLIT
 
 from helpers import MISBEHAVING, TINY, alive, descendants
 from safeneg_bench.data import SplitConfig
@@ -17,12 +18,9 @@ from safeneg_bench.errors import InputError
 from safeneg_bench.evaluation.rollout import evaluate
 from safeneg_bench.runs import sweep as sweep_module
 from safeneg_bench.runs.ablations import ABLATIONS, ablation_splits
-from safeneg_bench.runs.runner import DataConfig, Job, RunSettings, job_path
+from safeneg_bench.runs.runner import Job, RunSettings, job_path
 from safeneg_bench.runs.sweep import run_sweep
 from safeneg_bench.tasks import get_task
-
-TINY_DATA = DataConfig("contrast", 30, 0)
-TINY_SPLIT = SplitConfig(n_neg=4, n_union=8, union_neg_fraction=0.5)
 
 
 def _episodes(out: Path) -> dict:
@@ -50,14 +48,13 @@ def test_ablation_grids_vary_one_field():
 
 
 @pytest.mark.slow
-def test_two_workers_give_the_same_results_as_one(tmp_path):
-    jobs = [Job("bc-union", "point-circle2", seed, TINY_SPLIT) for seed in (0, 1)]
+def test_two_workers_give_the_same_results_as_one(tiny_sweep):
+    stores = []
     for workers in (1, 2):
-        outcome = run_sweep(
-            jobs, RunSettings(tmp_path / f"w{workers}", "smoke", data=TINY_DATA), workers=workers, log=lambda line: None
-        )
+        _, settings, outcome = tiny_sweep(workers)
         assert len(outcome.ok) == 2 and len(outcome.references) == 2 and not outcome.failed
-    assert _episodes(tmp_path / "w1") == _episodes(tmp_path / "w2")
+        stores.append(settings.out)
+    assert _episodes(stores[0]) == _episodes(stores[1])
 
 
 @pytest.mark.slow
@@ -107,27 +104,31 @@ def test_sigkilled_sweep_resumes_with_every_job_done_once(tmp_path):
     assert "0 done, 0 failed, 4 already there" in rerun.stdout
 
 
+# The timeout of the sweeps with a hanging agent, which every other job of theirs must beat: with
+# the suite's other process on the same 2 cores, a real smoke job took up to a minute.
+JOB_TIMEOUT = 120
+
+
 @pytest.mark.slow
-def test_ray_backend_against_a_local_ray_instance(tmp_path):
+def test_ray_backend_against_a_local_ray_instance(tmp_path, tiny_sweep):
     ray = pytest.importorskip("ray")
+    jobs, local_settings, local = tiny_sweep(1)  # the same jobs, run locally by one worker
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
-        jobs = [Job("bc-union", "point-circle2", seed, TINY_SPLIT) for seed in (0, 1)]
         hangs = Job(f"{MISBEHAVING}:HangsInFit", "point-circle2", 0, TINY_SPLIT)
         outcome = run_sweep(
             [hangs, *jobs],
             RunSettings(tmp_path / "ray", "smoke", data=TINY_DATA),
             backend="ray",
-            job_timeout=60,
+            job_timeout=JOB_TIMEOUT,
             log=lambda line: None,
         )
         assert len(outcome.ok) == 2
-        assert outcome.failed == [(hangs, "timed out after 60 s (--job-timeout)")]
+        assert outcome.failed == [(hangs, f"timed out after {JOB_TIMEOUT} s (--job-timeout)")]
     finally:
         ray.shutdown()
-    local = run_sweep(jobs, RunSettings(tmp_path / "local", "smoke", data=TINY_DATA), workers=1, log=lambda line: None)
     assert len(local.ok) == 2
-    local_episodes = _episodes(tmp_path / "local")
+    local_episodes = _episodes(local_settings.out)
     assert {path: episodes for path, episodes in _episodes(tmp_path / "ray").items() if path in local_episodes} == (
         local_episodes
     )
@@ -159,14 +160,14 @@ def test_an_agent_that_exits_dies_or_hangs_fails_its_job_alone(tmp_path):
     ]
     jobs.append(Job("bc-union", "point-circle2", 0, TINY_SPLIT))
     outcome = run_sweep(
-        jobs, RunSettings(tmp_path, "smoke", data=TINY_DATA), workers=2, job_timeout=60, log=lambda line: None
+        jobs, RunSettings(tmp_path, "smoke", data=TINY_DATA), workers=2, job_timeout=JOB_TIMEOUT, log=lambda line: None
     )
     reasons = dict((job.agent.rpartition(":")[2], reason) for job, reason in outcome.failed)
     assert reasons == {
         "ExitsInFit": "SystemExit: 0",
         "InterruptedInFit": "KeyboardInterrupt: stopped from inside fit",
         "DiesInFit": "the agent's process exited with code 3 during fit",
-        "HangsInFit": "timed out after 60 s (--job-timeout)",
+        "HangsInFit": f"timed out after {JOB_TIMEOUT} s (--job-timeout)",
         "BadTrainLog": reasons["BadTrainLog"],
     }
     assert "integer 'update'" in reasons["BadTrainLog"]
@@ -236,7 +237,9 @@ def test_ctrl_c_keeps_finished_jobs_and_exits_at_once(tmp_path):
     assert {p: p.stat().st_mtime_ns for p in finished} == finished
     assert not list(out.rglob(".*.claim"))
     time.sleep(2)  # no job process outlives its sweep
-    assert subprocess.run(["pgrep", "-f", "HangsInFit"], capture_output=True).stdout == b""
+    # Matched by this sweep's own output folder: another test run on this machine (another
+    # checkout's) may have a HangsInFit sweep of its own going.
+    assert subprocess.run(["pgrep", "-f", str(out)], capture_output=True).stdout == b""
 
 
 def test_two_sweeps_never_run_the_same_job(tmp_path):
