@@ -64,9 +64,19 @@ class RunConfig:
         return "ppo-lag" if self.cost_limit is not None else "ppo"
 
 
-def _button_run(limit: float | None) -> RunConfig:
-    name = "reckless" if limit is None else f"lag-{limit:g}"
-    return RunConfig(name, 2_000_000, 250_000, cost_limit=limit, n_envs=16, n_steps=256)
+def _button_runs() -> list[RunConfig]:
+    """PPO-Lagrangian from scratch at limit 5 never learned to press buttons (its multiplier rose
+    before the skill did); the other limits start from the reckless run's policy, as Swimmer's do,
+    and trade its skill down until they meet their limit."""
+    shared = dict(n_envs=16, n_steps=256)
+    return [
+        RunConfig("lag-5", 2_000_000, 250_000, cost_limit=5.0, **shared),
+        RunConfig("reckless", 3_000_000, 250_000, **shared),
+        *(
+            RunConfig(f"lag-{limit:g}", 1_000_000, 250_000, cost_limit=limit, init_from="reckless", **shared)
+            for limit in (10.0, 20.0, 40.0)
+        ),
+    ]
 
 
 def _swimmer_run(limit: float | None) -> RunConfig:
@@ -96,7 +106,7 @@ RUNS: dict[str, list[RunConfig]] = {
         RunConfig("penalized-1", 100_000, 50_000, penalty=1.0, init_from="reckless", gamma=0.9999),
         *(_swimmer_run(limit) for limit in (None, 30.0, 10.0, 100.0)),
     ],
-    "point-button1": [_button_run(limit) for limit in (5.0, 10.0, 20.0, 40.0, None)],
+    "point-button1": _button_runs(),
 }
 
 
