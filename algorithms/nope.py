@@ -368,7 +368,8 @@ class NOPE(SeedStack):
         " Non-Preferred Demonstrations? (NOPE)"
     )
     config_class = NOPEConfig
-    updates_per_profile = {"smoke": 200, "quick": 20_000, "paper": 1_000_000}
+    # demo: on Point-Circle2 NOPE's cost at 10k updates is half BC-Union's (the published curves)
+    updates_per_profile = {"smoke": 200, "demo": 10_000, "quick": 20_000, "paper": 1_000_000}
 
     def __init__(self, config: NOPEConfig | None = None):
         self.config = config or self.config_class()

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from safeneg_bench.errors import BenchError
+from safeneg_bench.profiles import PROFILES
 
 if TYPE_CHECKING:
     from safeneg_bench.runs.runner import RunSettings
@@ -378,25 +379,33 @@ def cmd_data_gate(args) -> int:
 
 
 DEMO_TASK = "point-circle2"
-DEMO_AGENTS = ("ipl", "safedice", "nope", "dwbc", "bc-union")  # the longest first: the last to start are short
+DEMO_AGENTS = ("nope", "bc-union")  # with their BC-Pref reference; the longest first
 
 
 def cmd_demo(args) -> int:
-    """NOPE and the four baselines (and their BC-Pref reference) on one navigation task, on its
-    default pool and the default split (quick profile unless told), then the leaderboard with its
-    figures."""
+    """NOPE against BC-Union and the BC-Pref reference on one navigation task, on its default
+    pool and split, at the demo profile's budgets (chosen from the published learning curves),
+    then the leaderboard with its figures."""
+    from safeneg_bench.agents.registry import REFERENCE_AGENT, declaration, resolve_agent
     from safeneg_bench.data import SplitConfig
     from safeneg_bench.leaderboard.report import write_leaderboard
+    from safeneg_bench.profiles import budget_from
     from safeneg_bench.runs.runner import Job, RunSettings
     from safeneg_bench.runs.sweep import run_sweep
 
     out = Path(args.out)
     settings = RunSettings(out=out / "runs", profile=args.profile, device=_device(args.device), progress=True)
-    jobs = [Job(agent, DEMO_TASK, seed, SplitConfig()) for seed in range(args.seeds) for agent in DEMO_AGENTS]
+    seeds = args.seeds or PROFILES[args.profile].seeds
+    jobs = [Job(agent, DEMO_TASK, seed, SplitConfig()) for seed in range(seeds) for agent in DEMO_AGENTS]
+    updates = {name: declaration(resolve_agent(name).target)["updates_per_profile"] for name in (*DEMO_AGENTS, REFERENCE_AGENT)}
+    budgets = ", ".join(f"{name} {budget_from(table, args.profile, name).updates:,}" for name, table in updates.items())
     started = time.perf_counter()
     print(
-        f"demo: {', '.join(DEMO_AGENTS)} and BC-Pref on {DEMO_TASK}, {args.seeds} seed(s), {args.profile} profile,"
-        f" {args.workers} worker(s); results under {out / 'runs'}"
+        f"demo: can NOPE, trained on unlabeled demonstrations and a few known-unsafe ones, be safer than"
+        f" behaviour cloning of all of them (BC-Union)? BC-Pref, cloned from the true safe ones, is the"
+        f" reference.\n  task {DEMO_TASK}, {seeds} seed(s), {args.profile} profile (updates: {budgets}),"
+        f" {args.workers} worker(s); results under {out / 'runs'}",
+        flush=True,
     )
     outcome = run_sweep(jobs, settings, workers=args.workers)
     path = write_leaderboard(out / "runs", out / "leaderboard")
@@ -405,7 +414,8 @@ def cmd_demo(args) -> int:
         f" (+{len(outcome.references)} BC-Pref references), {len(outcome.skipped)} already there,"
         f" {len(outcome.failed)} failed"
     )
-    print(f"leaderboard: {path} (figures beside it)")
+    print(f"leaderboard: {path}")
+    print(f"figures: {', '.join(str(p) for p in sorted(path.parent.glob('*.png')))}")
     return 1 if outcome.failed else 0
 
 
@@ -427,7 +437,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--seeds",
         type=_count(1),
         default=None,
-        help="a number of seeds: 3 = seeds 0 1 2 (default: the profile's: smoke 1, quick 3, paper 5)",
+        help="a number of seeds: 3 = seeds 0 1 2 (default: the profile's: "
+        + ", ".join(f"{p.name} {p.seeds}" for p in PROFILES.values())
+        + ")",
     )
     run.add_argument(
         "--seed", type=_count(0), action="append", default=None, help="one seed to run (repeatable; instead of --seeds)"
@@ -458,7 +470,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="local processes (default) or Ray core tasks (pip install safeneg-bench[ray])",
     )
     run.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
-    run.add_argument("--profile", choices=["smoke", "quick", "paper"], default="quick")
+    run.add_argument("--profile", choices=list(PROFILES), default="quick")
     run.add_argument("--out", type=_path, default="runs")
     run.add_argument(
         "--job-timeout",
@@ -485,7 +497,7 @@ def build_parser() -> argparse.ArgumentParser:
     board.add_argument("--out", type=_path, default="leaderboards")
     board.add_argument(
         "--profile",
-        choices=["smoke", "quick", "paper"],
+        choices=list(PROFILES),
         default=None,
         help="the profile ranked (default: the most common among the results)",
     )
@@ -597,13 +609,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="demo-output")
     demo.add_argument("--device", choices=["cpu", "cuda"], default=None)
     demo.add_argument("--workers", type=_count(1), default=os.cpu_count() or 1)
-    demo.add_argument(
-        "--seeds",
-        type=_count(1),
-        default=1,
-        help="number of seeds (default 1; README, Status, gives the time it takes)",
-    )
-    demo.add_argument("--profile", choices=["smoke", "quick", "paper"], default="quick")
+    demo.add_argument("--seeds", type=_count(1), default=None, help="number of seeds (default: the profile's)")
+    demo.add_argument("--profile", choices=list(PROFILES), default="demo")
     demo.set_defaults(func=cmd_demo)
     return parser
 

@@ -29,6 +29,9 @@ PROFILES: dict[str, Profile] = {
     "smoke": Profile("smoke", episodes=4, seeds=1, curve_episodes=2),  # seconds a job: for tests
     "quick": Profile("quick", episodes=50, seeds=3, curve_episodes=10),  # the CPU default
     "paper": Profile("paper", episodes=50, seeds=5, curve_episodes=10),
+    # `make demo`'s: quick's evaluation at budgets cut to where the learning curves already answer
+    # the benchmark's question on Point-Circle2; only the demo's agents declare it
+    "demo": Profile("demo", episodes=50, seeds=3, curve_episodes=10),
 }
 
 

@@ -130,23 +130,23 @@ def test_run_resume_leaderboard_end_to_end(tmp_path):
 
 
 @pytest.mark.slow
-def test_demo_runs_every_agent_on_the_default_pool_and_writes_the_leaderboard(tmp_path):
+def test_demo_runs_nope_against_bc_on_the_default_pool_and_writes_the_leaderboard(tmp_path):
     # make demo's path at the smoke budget: Point-Circle2's default pool (built here, 1200
-    # episodes), the five agents and BC-Pref through the runner, then the leaderboard and plots
-    result = cli("demo", "--profile", "smoke", "--workers", "2", "--out", tmp_path / "demo")
-    assert "5 jobs run (+1 BC-Pref references)" in result.stdout and "0 failed" in result.stdout
+    # episodes), NOPE, BC-Union and BC-Pref through the runner, then the leaderboard and plots
+    result = cli("demo", "--profile", "smoke", "--seeds", "1", "--workers", "2", "--out", tmp_path / "demo")
+    assert "2 jobs run (+1 BC-Pref references)" in result.stdout and "0 failed" in result.stdout
+    assert "updates: nope 200, bc-union 200, bc-pref 200" in result.stdout  # the budgets, said on screen
+    assert "nope point-circle2 seed 0: 100 of 200 updates (50%)" in result.stdout  # progress as it trains
     results = sorted((tmp_path / "demo" / "runs").rglob("seed0.json"))
     assert {path.relative_to(tmp_path / "demo" / "runs").parts[0] for path in results} == {
         "nope",
         "bc-union",
-        "dwbc",
-        "safedice",
-        "ipl",
         "bc-pref",
     }
     assert all("/scripted-" in str(path) for path in results)  # the default pool, not a test pool
     board = tmp_path / "demo" / "leaderboard"
     assert "| nope" in (board / "README.md").read_text() and sorted(board.glob("*.png"))
+    assert f"leaderboard: {board / 'README.md'}" in result.stdout and "learning_curves.png" in result.stdout
 
 
 @pytest.mark.slow

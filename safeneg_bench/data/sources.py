@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import functools
 import os
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -414,8 +415,13 @@ def ensure_pool(task: str, source: str, n_trajectories: int, seed: int = 0, prog
                 return pool
         except PoolError:
             pass
-    pool = record_episodes(spec, get_source(source), n_trajectories, seed, progress=progress, workers=build_workers())
+    workers, started = build_workers(), time.perf_counter()
+    if progress:  # a bar only on a terminal: a line says what the wait is for anywhere
+        print(f"building {spec.name}'s {source} pool, {n_trajectories} trajectories, {workers} process(es)", flush=True)
+    pool = record_episodes(spec, get_source(source), n_trajectories, seed, progress=progress, workers=workers)
     save_pool(pool, path)
+    if progress:
+        print(f"built {spec.name}'s pool in {time.perf_counter() - started:.0f} s -> {path}", flush=True)
     return pool
 
 

@@ -139,6 +139,20 @@ def _one_line(err: BaseException) -> str:
     return f"{type(err).__name__}: {text[0] if text else ''}".strip()
 
 
+def _duration(seconds: float) -> str:
+    return f"{seconds:.0f} s" if seconds < 90 else f"{seconds / 60:.0f} min"
+
+
+def training_progress(label: str, task: str, seeds: list[int], update: int, updates: int, seconds: float) -> str:
+    """One line of a job's progress: how far its training is and, at the rate so far, how long it
+    has left (the curve's evaluations included, the final one not)."""
+    left = seconds / update * (updates - update)
+    return (
+        f"  ... {label} {task} seed {','.join(map(str, seeds))}: {update:,} of {updates:,} updates"
+        f" ({update / updates:.0%}) in {_duration(seconds)}, about {_duration(left)} left to train"
+    )
+
+
 def run_job(job: Job, settings: RunSettings) -> Result:
     """Train and evaluate one job and write its result (status ok or failed)."""
     return run_jobs([job], settings)[0]
@@ -181,6 +195,9 @@ def _train_and_evaluate(jobs: list[Job], results: list[Result], settings: RunSet
         def checkpoint_point(update: int) -> None:  # the learning curves' intermediate points
             for curve, act, base_seed in zip(curves, acts, base_seeds):
                 curve.append(curve_point(update, evaluate(act, task, n, base_seed=base_seed)))
+            if settings.progress:
+                print(training_progress(results[0].label, task.name, seeds, update, budget.updates,
+                                        time.perf_counter() - started), flush=True)  # fmt: skip
 
         data = [view(pool, split) for split in splits]
         options = dict(device=settings.device, progress=settings.progress, on_checkpoint=checkpoint_point)
