@@ -397,7 +397,8 @@ def cmd_demo(args) -> int:
     settings = RunSettings(out=out / "runs", profile=args.profile, device=_device(args.device), progress=True)
     seeds = args.seeds or PROFILES[args.profile].seeds
     jobs = [Job(agent, DEMO_TASK, seed, SplitConfig()) for seed in range(seeds) for agent in DEMO_AGENTS]
-    updates = {name: declaration(resolve_agent(name).target)["updates_per_profile"] for name in (*DEMO_AGENTS, REFERENCE_AGENT)}
+    names = (*DEMO_AGENTS, REFERENCE_AGENT)
+    updates = {name: declaration(resolve_agent(name).target)["updates_per_profile"] for name in names}
     budgets = ", ".join(f"{name} {budget_from(table, args.profile, name).updates:,}" for name, table in updates.items())
     started = time.perf_counter()
     print(
