@@ -139,8 +139,19 @@ def test_zoo_source_pools_repeat_with_the_seed(tmp_path):
     a = record_episodes(task, source, 2, seed=0, num_envs=2)
     b = record_episodes(task, source, 2, seed=0, num_envs=1)
     assert a.content_hash == b.content_hash and a.source == "zoo"
-    with pytest.raises(Exception, match="only serves velocity"):
+    with pytest.raises(zoo.ZooError, match="no checkpoint for task point-goal1"):
         source.policy(get_task("point-goal1"), np.random.default_rng(0))
+
+
+def test_zoo_source_records_navigation_episodes_from_the_committed_button_checkpoints():
+    # the native vector env and one env per copy give the same episodes from the same checkpoints
+    task = get_task("point-button1")
+    source = zoo.ZooSource(noise_levels=(0.3,))
+    a = record_episodes(task, source, 2, seed=0, num_envs=2)
+    b = record_episodes(task, source, 2, seed=0, num_envs=1)
+    assert a.content_hash == b.content_hash and a.num_trajectories == 2
+    assert np.isfinite(a.observations).all() and np.abs(a.actions).max() <= 1.0
+    assert source.fingerprint("point-button1") != source.fingerprint("swimmer-velocity")
 
 
 def test_a_pool_draws_only_from_its_runs_and_its_recipe_ignores_the_others(tmp_path):

@@ -1,4 +1,4 @@
-"""The behaviour zoo: committed locomotion checkpoints, loaded as plain MLP policies.
+"""The behaviour zoo: committed RL checkpoints (locomotion and navigation), loaded as plain MLP policies.
 
 ``safeneg_bench/data/zoo/<task>/`` holds PPO actor checkpoints saved along training (see
 :mod:`safeneg_bench.data.zoo_train`, ``safeneg-bench zoo train --task T``) and a
@@ -11,8 +11,9 @@ observation normalization in front) with numpy alone; no training library is nee
 whose sha256 differs from the manifest, that is not a zoo checkpoint, or that belongs to another
 task is refused with a one-line :class:`ZooError`.
 
-:class:`ZooSource` (``zoo``) is the velocity tasks' default pool source: each episode draws one
-checkpoint of the task and an action-noise level, and acts ``clip(mean(obs) + sigma * N(0, 1))``.
+:class:`ZooSource` (``zoo``) is the velocity tasks' default pool source, and serves any task with
+checkpoints in the manifest: each episode draws one checkpoint of the task and an action-noise
+level, and acts ``clip(mean(obs) + sigma * N(0, 1))``.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from safeneg_bench.tasks import TaskSpec, get_task
 
 ZOO_DIR = Path(__file__).parent / "zoo"
 MANIFEST = ZOO_DIR / "manifest.json"
-_VELOCITY_CODE = Path(__file__).parents[1] / "tasks" / "velocity.py"
+_TASKS_CODE = Path(__file__).parents[1] / "tasks"
 CHECKPOINT_FORMAT = "safeneg-zoo-policy"
 CHECKPOINT_VERSION = 1
 MANIFEST_VERSION = 1
@@ -277,6 +278,13 @@ POOL_RUNS: dict[str, tuple[str, ...]] = {"swimmer-velocity": ("reckless", "penal
 QUADRANT_WEIGHTS = {(True, True): 4.0, (False, True): 4.0, (False, False): 2.0, (True, False): 1.0}
 
 
+def _task_code(spec: TaskSpec) -> list[Path]:
+    """The files of the environment a task's checkpoints act in."""
+    if spec.kind == "velocity":
+        return [_TASKS_CODE / "velocity.py"]
+    return sorted((_TASKS_CODE / "navigation").glob("*.py"))
+
+
 class ZooSource:
     """Each episode: one checkpoint, one action-noise level from the task's :data:`NOISE_LEVELS`; actions =
     clip(policy(obs) + sigma * N(0, 1), -1, 1).
@@ -310,7 +318,7 @@ class ZooSource:
     def fingerprint(self, task: str) -> str:
         """Hash of the task's manifest entries (each with its checkpoint's sha256 and the metrics
         that decide its stratum), the noise levels, the task's kappa and floor, and the velocity
-        tasks' code (the environment the checkpoints act in)."""
+        task's code (the environment the checkpoints act in)."""
         spec = get_task(task)
         runs = self.pool_runs.get(spec.name)
         try:
@@ -320,7 +328,8 @@ class ZooSource:
         digest = hashlib.sha256(
             f"zoo-v5 {self.noise_levels(task)} {QUADRANT_WEIGHTS} {spec.kappa} {spec.return_floor}".encode()
         )
-        digest.update(_VELOCITY_CODE.read_bytes())
+        for code in _task_code(spec):
+            digest.update(code.read_bytes())
         digest.update(
             json.dumps(
                 sorted((e["file"], e["sha256"], e.get("mean_return"), e.get("mean_cost")) for e in listed)
@@ -333,8 +342,6 @@ class ZooSource:
         return (entry.get("mean_cost", 0.0) <= spec.kappa, entry.get("mean_return", 0.0) >= spec.return_floor)
 
     def policy(self, task: TaskSpec, rng: np.random.Generator):
-        if task.kind != "velocity":
-            raise PoolError(f"source 'zoo' only serves velocity tasks, not {task.name}")
         policies = task_policies(task.name, self.zoo_dir, self.pool_runs.get(task.name))
         strata: dict[tuple[bool, bool], list[ZooPolicy]] = {}
         for entry, policy in policies:
