@@ -130,6 +130,12 @@ def _record_range(
     return pool
 
 
+def episode_reset_seed(pool_seed: int, episode: int) -> int:
+    """The seed episode ``episode`` of a pool recorded with seed ``pool_seed`` is reset with
+    (replaying a pool's episode resets with the same one)."""
+    return pool_seed * 100_003 + episode
+
+
 def record_episodes(
     task: TaskSpec,
     source: PoolSource,
@@ -172,7 +178,7 @@ def record_episodes(
         for i in np.flatnonzero(free):
             if next_episode < n_trajectories:
                 running[i], elapsed[i] = next_episode, 0
-                seeds[int(i)] = seed * 100_003 + first + next_episode
+                seeds[int(i)] = episode_reset_seed(seed, first + next_episode)
                 next_episode += 1
             else:
                 running[i] = -1

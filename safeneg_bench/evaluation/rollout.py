@@ -32,6 +32,12 @@ class Episode:
         return {"seed": self.seed, "return": self.ret, "cost": self.cost, "length": self.length}
 
 
+def evaluation_base_seed(seed: int) -> int:
+    """The reset seed of the first evaluation episode of a job of seed ``seed`` (episode i:
+    this + i): the same for every agent, so that agents' episodes are paired."""
+    return 10_000 * (seed + 1)
+
+
 def check_actions(actions, num_envs: int, act_dim: int, low: np.ndarray, high: np.ndarray) -> np.ndarray:
     actions = np.asarray(actions)
     if actions.shape != (num_envs, act_dim):

@@ -312,7 +312,7 @@ def replay_pool(pool, indices: Sequence[int], every: int = DEFAULT_EVERY) -> lis
     Raises ValueError when the pool has no recipe here (a DSRL file, an unknown source) or when a
     replayed observation differs from the stored one (the pool was built by other code)."""
     from safeneg_bench.data.pool import PoolError
-    from safeneg_bench.data.sources import _Copies, get_source
+    from safeneg_bench.data.sources import _Copies, episode_reset_seed, get_source
 
     spec = get_task(pool.task)
     try:
@@ -328,7 +328,7 @@ def replay_pool(pool, indices: Sequence[int], every: int = DEFAULT_EVERY) -> lis
         raise ValueError(f"{spec.name}: no native vector env to read positions from")
     envs = copies.vector if copies.vector is not None else _SyncView(copies)
     recorder = _Recorder(spec, envs, n, every)
-    copies.reset({i: pool.seed * 100_003 + index for i, index in enumerate(indices)})
+    copies.reset({i: episode_reset_seed(pool.seed, index) for i, index in enumerate(indices)})
     for i in range(n):
         recorder.start(i)
     starts, lengths = pool.starts, pool.lengths
@@ -361,7 +361,10 @@ def replay_pool(pool, indices: Sequence[int], every: int = DEFAULT_EVERY) -> lis
                     )
                 # the pool's own numbers: its rewards are stored as float32
                 trace = recorder.finish(
-                    i, pool.seed * 100_003 + indices[i], pool.returns[indices[i]], pool.episode_costs[indices[i]]
+                    i,
+                    episode_reset_seed(pool.seed, indices[i]),
+                    pool.returns[indices[i]],
+                    pool.episode_costs[indices[i]],
                 )
                 trace.label = f"trajectory {indices[i]} ({'preferred' if labels[indices[i]] else 'non-preferred'})"
                 traces[i] = trace

@@ -397,7 +397,10 @@ def _budgets_section() -> list[str]:
         rows.append(
             [
                 name,
-                *(f"{agent_class.updates_per_profile[p]:,}" for p in PROFILES),
+                *(
+                    f"{agent_class.updates_per_profile[p]:,}" if p in agent_class.updates_per_profile else "-"
+                    for p in PROFILES
+                ),
                 pick(("batch",)),
                 pick(("learning_rate", "_lr")),
                 scheduled,

@@ -31,6 +31,7 @@ from safeneg_bench.evaluation.metrics import (
     percentile_interval,
     statistic,
 )
+from safeneg_bench.evaluation.rollout import evaluation_base_seed
 from safeneg_bench.leaderboard.claims import check_claims
 from safeneg_bench.profiles import get_profile
 from safeneg_bench.runs.ablations import ABLATIONS
@@ -138,7 +139,8 @@ def _check_result(path: Path, runs_dir: Path, result: Result) -> None:
                 f"{path}: dataset.{name} = {getattr(result.dataset, name)!r}, but {spec.name} now has"
                 f" {name} = {getattr(spec, name)!r}; rerun it"
             )
-    expected = [10_000 * (result.seed + 1) + i for i in range(get_profile(result.profile).episodes)]
+    base = evaluation_base_seed(result.seed)
+    expected = [base + i for i in range(get_profile(result.profile).episodes)]
     if [e.seed for e in result.episodes] != expected:
         raise ResultError(
             f"{path}: episode seeds {_seeds(e.seed for e in result.episodes)}, expected the"

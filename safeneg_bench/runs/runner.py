@@ -24,7 +24,7 @@ from safeneg_bench.data import SplitConfig, for_agent, make_split
 from safeneg_bench.data.sources import DataConfig
 from safeneg_bench.data.views import for_reference
 from safeneg_bench.errors import InputError, check_count
-from safeneg_bench.evaluation.rollout import evaluate
+from safeneg_bench.evaluation.rollout import evaluate, evaluation_base_seed
 from safeneg_bench.evaluation.traces import evaluate_and_trace
 from safeneg_bench.profiles import budget_from, get_profile
 from safeneg_bench.runs.results import (
@@ -188,7 +188,7 @@ def _train_and_evaluate(jobs: list[Job], results: list[Result], settings: RunSet
             raise InputError(f"agent {first.agent} has no fit_seeds: it trains one seed per job")
         budget = budget_from(info["updates_per_profile"], settings.profile, results[0].label)
         n = get_profile(settings.profile).curve_episodes
-        base_seeds = [10_000 * (seed + 1) for seed in seeds]  # the same evaluation seeds for every agent: paired
+        base_seeds = [evaluation_base_seed(seed) for seed in seeds]
         acts = [functools.partial(agent.act, seed_index=k) for k in range(len(jobs))]
         curves: list[list[dict]] = [[] for _ in jobs]
 
