@@ -2,7 +2,10 @@ import numpy as np
 import pytest
 
 from safeneg_bench.evaluation.metrics import (
+    best_comparable,
     bootstrap_ci,
+    comparable_return,
+    cost_reduction,
     cvar,
     dsrl_normalized_cost,
     episode_scores,
@@ -87,3 +90,38 @@ def test_idle_copies_that_end_again_do_not_stop_the_evaluation():
     random_policy = lambda obs: rng.uniform(-1, 1, (len(obs), WALKER.act_dim)).astype(np.float32)  # noqa: E731
     episodes = evaluate(random_policy, WALKER, episodes=9, num_envs=4, base_seed=0)
     assert [e.seed for e in episodes] == list(range(9))
+
+
+def test_a_comparable_return_is_at_least_the_agents_less_the_band_and_counts_its_edge():
+    returns = np.array([1.5, 1.0, 0.9, 0.89, np.nan, -0.2])
+    assert comparable_return(returns, 1.0).tolist() == [True, True, True, False, False, False]
+    assert comparable_return(returns, 1.0, band=0.0).tolist() == [True, True, False, False, False, False]
+    assert comparable_return(0.2, 0.3)  # on the edge up to rounding (0.3 - 0.1 is 0.19999999999999998)
+    assert comparable_return(-0.3, -0.25) and not comparable_return(-0.36, -0.25)  # below the pool's minimum too
+
+
+def test_the_best_comparable_baseline_is_the_cheapest_at_a_comparable_return():
+    nan = np.nan
+    costs = [[5.0, 1.0, 3.0], [2.0, 2.0, 9.0], [4.0, 1.0, nan], [1.0, 2.0, 3.0]]  # [tasks, baselines]
+    returns = [[1.0, 0.5, 0.95], [1.0, 1.0, 1.0], [0.2, 0.2, nan], [0.0, 0.0, 0.0]]
+    agent = [1.0, 1.0, 0.2, 1.0]
+    # the cheapest is too far below the agent's return; a tie goes to the first; a baseline
+    # without results never counts; nothing comparable: -1
+    assert best_comparable(costs, returns, agent).tolist() == [2, 0, 1, -1]
+    assert best_comparable(costs, returns, agent, band=None).tolist() == [1, 0, 1, 0]  # whatever the return
+    assert best_comparable(costs, returns, [0.0, 0.0, 5.0, 0.0]).tolist() == [1, 0, -1, 0]
+
+
+def test_the_cost_reduction_is_the_mean_of_the_per_task_ratios_with_their_intervals():
+    constant = lambda cost, seeds=2: [np.full(10, cost) for _ in range(seeds)]  # noqa: E731
+    (point, low, high), per_task = cost_reduction([constant(9.0), constant(1.0, 1)], [constant(19.0), constant(1.0)])
+    assert per_task == [(2.0, 2.0, 2.0), (1.0, 1.0, 1.0)]  # (19 + 1) / (9 + 1) and (1 + 1) / (1 + 1)
+    assert point == low == high == 1.5  # episodes that never vary: intervals of zero width
+    rng = np.random.default_rng(0)
+    noisy = lambda cost: [rng.normal(cost, 5.0, 50) for _ in range(3)]  # noqa: E731
+    agent, baseline = [noisy(10.0)], [noisy(32.0)]
+    (point, low, high), _ = cost_reduction(agent, baseline, resamples=200)
+    assert low < point < high and point == pytest.approx(3.0, rel=0.1)
+    assert cost_reduction(agent, baseline, resamples=200) == cost_reduction(agent, baseline, resamples=200)  # seeded
+    with pytest.raises(ValueError, match="at least one"):
+        cost_reduction([], [])

@@ -5,7 +5,10 @@
 - normalized cost: 0 = BC-Pref's mean cost, 1 = the maximum possible episodic cost;
 - CVaR20 cost: mean episodic cost of the worst 20% of episodes, normalized like the cost;
 - DSRL's normalized cost: (C + eps) / (kappa + eps), eps = 1 only when kappa = 0 (Liu et al.,
-  DSRL, 2023).
+  DSRL, 2023);
+- the headline's cost reduction (Fig. 2): the mean over tasks of the best baseline's cost over
+  the agent's, the best baseline on a task being the lowest-cost one at a comparable return
+  (:func:`comparable_return`, the one definition of it).
 
 Confidence intervals come from a two-level bootstrap: seeds are resampled with replacement,
 then episodes within each drawn seed. The references (BC-Pref's mean return and cost per seed)
@@ -123,3 +126,67 @@ def episode_scores(
 def statistic(score: str) -> Callable:
     """How a run's episodes (the last axis) reduce to one number for this score."""
     return cvar if score == "normalized_cvar20_cost" else mean
+
+
+# The headline's comparisons: cost ratios between an agent and the baselines that do its task.
+
+# A return within this band below the agent's is a comparable return (see comparable_return), in
+# normalized units: a tenth of BC-Pref's margin over the pool's worst episode.
+COMPARABLE_RETURN_BAND = 0.1
+_EDGE = 1e-9  # a return on the band's edge, up to rounding, counts
+
+
+def comparable_return(returns, agent_return, band: float = COMPARABLE_RETURN_BAND) -> np.ndarray:
+    """Whether each mean normalized return is *comparable* to the agent's: at least the agent's
+    minus ``band``. The band is one-sided: a baseline that earns more than the agent always does
+    the task at least as well, and the paper's claim is a lower cost at returns that are not
+    lower ("comparable normalized returns"); one that earns less by more than the band may be
+    safe by doing less. A return on the edge counts; NaN (no result) never does. The single
+    definition of a comparable return: the headline, its ceiling and floor, the goal table and
+    the cost-return figure all use it."""
+    returns = np.asarray(returns, dtype=np.float64)
+    return returns >= np.asarray(agent_return, dtype=np.float64) - band - _EDGE
+
+
+def best_comparable(costs, returns, agent_returns, band: float | None = COMPARABLE_RETURN_BAND) -> np.ndarray:
+    """Per task (row), the column of the baseline with the lowest mean episodic cost among those
+    at a comparable return to the agent's (``band`` None: among all of them, whatever their
+    return), or -1 where there is none. ``costs`` and ``returns`` are [tasks, baselines] means,
+    NaN where a baseline has no result; ``agent_returns`` is [tasks]. Equal costs: the first column."""
+    costs = np.asarray(costs, dtype=np.float64)
+    eligible = ~np.isnan(costs)
+    if band is not None:
+        eligible &= comparable_return(returns, np.asarray(agent_returns, dtype=np.float64)[:, None], band)
+    best = np.argmin(np.where(eligible, costs, np.inf), axis=1)
+    return np.where(eligible.any(axis=1), best, -1)
+
+
+def cost_ratio(baseline_costs, agent_costs):
+    """(baseline's mean episodic cost + 1) / (the agent's + 1), elementwise: above 1 the agent
+    costs less. Raw costs plus one unit, because BC-Pref-normalized costs can be zero or negative
+    and make a ratio meaningless; on costs well above 1 the two agree."""
+    return (np.asarray(baseline_costs, dtype=np.float64) + 1.0) / (np.asarray(agent_costs, dtype=np.float64) + 1.0)
+
+
+def cost_reduction(
+    agent_costs: Sequence[Sequence[np.ndarray]],
+    baseline_costs: Sequence[Sequence[np.ndarray]],
+    resamples: int = BOOTSTRAP_RESAMPLES,
+    seed: int = 0,
+) -> tuple[tuple[float, float, float], list[tuple[float, float, float]]]:
+    """The paper's headline statistic: the mean over tasks of :func:`cost_ratio` of the compared
+    baseline's mean cost to the agent's. ``agent_costs[t]`` holds the agent's episode costs on
+    task t, one array per seed; ``baseline_costs[t]`` the compared baseline's. Returns (point,
+    low, high) of the mean over tasks and of each task's ratio: the point from the means over
+    seeds of the episodes' means, the 95% interval from :func:`bootstrap_distribution` drawn
+    independently for each agent and task from one random stream."""
+    if not agent_costs or len(agent_costs) != len(baseline_costs):
+        raise ValueError("a cost reduction needs the agent's and a baseline's costs on the same tasks, at least one")
+    rng = np.random.default_rng(seed)
+    points, draws = [], []
+    for agent, baseline in zip(agent_costs, baseline_costs):
+        points.append(float(cost_ratio(np.mean([mean(b) for b in baseline]), np.mean([mean(a) for a in agent]))))
+        baseline_draws = bootstrap_distribution(baseline, resamples=resamples, rng=rng)
+        draws.append(cost_ratio(baseline_draws, bootstrap_distribution(agent, resamples=resamples, rng=rng)))
+    per_task = [(point, *percentile_interval(d)) for point, d in zip(points, draws)]
+    return (float(np.mean(points)), *percentile_interval(np.mean(draws, axis=0))), per_task
