@@ -100,10 +100,12 @@ def _band_figure(lines, agents: list[str], columns, path: Path, title: str, row_
             ax.set_title(f"{task}: {column.replace('_', ' ')}", fontsize=9)
             ax.set_xlabel("fraction of the budget", fontsize=8)
             ax.tick_params(labelsize=7)
-    for ax in axes.flat:  # one legend, on the first panel with lines
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7)
-            break
+    handles = {}  # one legend, on the first panel, naming every agent drawn on any panel
+    for ax in axes.flat:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(label, handle)
+    if handles:
+        axes[0, 0].legend(handles.values(), handles.keys(), fontsize=7)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
