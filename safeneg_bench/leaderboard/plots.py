@@ -1,6 +1,6 @@
 """Leaderboard figures (PNG, matplotlib's Agg backend): per-task bars in the style of the NOPE
-paper's Figs. 4 and 5, the aggregate in the style of its Fig. 2, ablation curves, and rliable
-performance profiles."""
+paper's Figs. 4 and 5, the aggregate in the style of its Fig. 2, cost against return per task,
+ablation curves, and rliable performance profiles."""
 
 from __future__ import annotations
 
@@ -54,9 +54,7 @@ def task_bars(table: dict, agents: list[str], path: Path) -> Path:
             )
     fig.suptitle("Per task (95% bootstrap CIs over seeds and episodes)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save(fig, path)
 
 
 def aggregate_bars(aggregates: dict[str, dict], agents: list[str], path: Path) -> Path:
@@ -68,9 +66,7 @@ def aggregate_bars(aggregates: dict[str, dict], agents: list[str], path: Path) -
         _bars(ax, present, {a: per_agent[a]["mean"] for a in present}, colors, f"mean {SCORE_LABELS[score]}")
     fig.suptitle("Aggregate over tasks (95% stratified-bootstrap CIs)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save(fig, path)
 
 
 def ablation_plot(name: str, curves: dict, agents: list[str], path: Path) -> Path:
@@ -93,9 +89,7 @@ def ablation_plot(name: str, curves: dict, agents: list[str], path: Path) -> Pat
             ax.set_xlabel(name, fontsize=8)
     axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save(fig, path)
 
 
 def performance_profiles(scores: dict[str, np.ndarray], agents: list[str], path: Path, reps: int = 1000) -> Path:
@@ -115,6 +109,57 @@ def performance_profiles(scores: dict[str, np.ndarray], agents: list[str], path:
     ax.set_ylabel("fraction of runs with score > tau")
     ax.legend(fontsize=7)
     fig.tight_layout()
+    return save(fig, path)
+
+
+def cost_return_figure(
+    table: dict, agents: list[str], comparable_from: dict[str, float], band_label: str, markers: dict[str, str]
+):
+    """One panel per task: normalized cost against normalized return, a cross of 95% CIs per
+    agent (``table``: (task, agent) -> score -> (point, low, high)), the returns from
+    ``comparable_from[task]`` on shaded (``band_label`` in the legend) and ``markers`` for the
+    agents drawn apart (the reference, the floor). Returns the figure; :func:`save` writes it."""
+    tasks = sorted({t for (t, _) in table})
+    colors = _colors(agents)
+    columns = min(3, len(tasks))
+    rows = -(-len(tasks) // columns)
+    fig, axes = plt.subplots(
+        rows, columns, figsize=(3.6 * columns, 3.0 * rows + 0.8), squeeze=False, layout="constrained"
+    )
+    for ax, task in zip(axes.flat, tasks):
+        for agent in agents:
+            if (task, agent) not in table:
+                continue
+            (x, x_low, x_high), (y, y_low, y_high) = (
+                table[(task, agent)][s] for s in ("normalized_return", "normalized_cost")
+            )
+            ax.errorbar(
+                x, y, xerr=[[x - x_low], [x_high - x]], yerr=[[y - y_low], [y_high - y]],
+                fmt=markers.get(agent, "o"), markersize=9 if agent in markers else 5, color=colors[agent],
+                capsize=2, linewidth=1, label=agent,
+            )  # fmt: skip
+        if task in comparable_from:
+            (low, high), start = ax.get_xlim(), comparable_from[task]
+            ax.axvspan(start, high, color="0.5", alpha=0.15, label=band_label)
+            ax.set_xlim(min(low, start), high)
+        ax.axhline(0.0, color="black", linewidth=0.5)
+        ax.set_title(task, fontsize=9)
+        ax.set_xlabel("normalized return", fontsize=8)
+        ax.set_ylabel("normalized cost", fontsize=8)
+        ax.tick_params(labelsize=7)
+    for ax in axes.flat[len(tasks) :]:
+        ax.set_axis_off()
+    labels = {}
+    for ax in axes.flat:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            labels.setdefault(label, handle)
+    fig.legend(labels.values(), labels.keys(), loc="outside lower center", ncol=min(5, len(labels)), fontsize=7)
+    fig.suptitle("Cost against return per task (95% bootstrap CIs over seeds and episodes)", fontsize=10)
+    return fig
+
+
+def save(fig, path: Path) -> Path:
+    """Write a figure as PNG and release it."""
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
