@@ -48,9 +48,11 @@ def test_task_table_normalizes_against_bc_pref(runs_dir):
 
 def test_headline_and_probability_of_improvement(runs_dir):
     runs = [r for r in load_runs(runs_dir) if r.split.endswith(SplitConfig().key)]
-    (point, low, high), best = headline(runs, reps=200)
-    assert best == {"ant-velocity": "dwbc", "point-goal1": "dwbc"}
+    lowest = headline(runs, band=None, reps=200)
+    assert {t: b for t, (b, _) in lowest.per_task.items()} == {"ant-velocity": "dwbc", "point-goal1": "dwbc"}
+    point, low, high = lowest.mean
     assert point == pytest.approx(81 / 21, rel=0.03) and low < point < high
+    assert headline(runs, reps=200).per_task == lowest.per_task  # every agent at about the same return
 
     def shifted(runs, agent, by, task=None):  # the agent's normalized returns moved by `by`
         return [
@@ -60,15 +62,35 @@ def test_headline_and_probability_of_improvement(runs_dir):
             for r in runs
         ]
 
-    behind_nope = shifted(runs, "nope", -1.0)  # every baseline has at least NOPE's return
-    assert headline(behind_nope, reps=200, at_nope_return=True)[1] == best
-    dwbc_gives_up = shifted(behind_nope, "dwbc", -2.0, "ant-velocity")
-    (matched, _, _), matched_best = headline(dwbc_gives_up, reps=200, at_nope_return=True)
-    assert matched_best == {"ant-velocity": "bc-union", "point-goal1": "dwbc"}
-    assert matched == pytest.approx((201 / 21 + 81 / 21) / 2, rel=0.03)
-    assert headline(shifted(runs, "nope", 5.0), reps=50, at_nope_return=True) is None  # none reaches NOPE
+    ahead = shifted(runs, "nope", 0.08)  # within the band: the baselines still count
+    assert headline(ahead, reps=50).per_task.keys() == {"ant-velocity", "point-goal1"}
+    dwbc_gives_up = shifted(runs, "dwbc", -0.5, "ant-velocity")
+    matched = headline(dwbc_gives_up, reps=200)
+    assert {t: b for t, (b, _) in matched.per_task.items()} == {"ant-velocity": "bc-union", "point-goal1": "dwbc"}
+    assert matched.mean[0] == pytest.approx((201 / 21 + 81 / 21) / 2, rel=0.03)
+    assert matched.per_task["ant-velocity"][1][0] == pytest.approx(201 / 21, rel=0.03)
+    far_ahead = headline(shifted(runs, "nope", 5.0), reps=50)  # no baseline reaches NOPE's return
+    assert far_ahead.mean is None and far_ahead.without == ("ant-velocity", "point-goal1")
+    assert headline(runs, "ipl") is None  # no results
     improvement = probability_of_improvement(runs, "normalized_cost", lower_is_better=True, reps=50)
     assert improvement["bc-union"][0] == pytest.approx(1.0) and improvement["dwbc"][0] == pytest.approx(1.0)
+
+
+def test_the_ceiling_and_the_floor_put_bc_pref_and_bc_union_in_nopes_place(runs_dir, tmp_path):
+    runs = [r for r in load_runs(runs_dir) if r.split.endswith(SplitConfig().key)]
+    ceiling, floor = headline(runs, "bc-pref", reps=200), headline(runs, "bc-union", reps=200)
+    assert {b for b, _ in ceiling.per_task.values()} == {"dwbc"}  # the cheapest of the four at its return
+    assert ceiling.mean[0] == pytest.approx(81 / 11, rel=0.03)  # dwbc's cost 80 against BC-Pref's 10
+    assert {b for b, _ in floor.per_task.values()} == {"dwbc"}  # BC-Union is not its own baseline
+    assert floor.mean[0] == pytest.approx(81 / 201, rel=0.03)
+    text = write_leaderboard(runs_dir, tmp_path / "board", reps=50).read_text()
+    section = text.split("## Headline")[1].split("\n## ")[0]
+    rows = {line.split("|")[1].strip(): line for line in section.splitlines() if line.startswith("| ")}
+    assert rows["nope (headline)"].count("**") == 2 and "over 2 of 2 tasks" in rows["nope (headline)"]
+    assert f"| {ceiling.mean[0]:.2f} [" in rows["bc-pref (ceiling)"]
+    assert f"| {floor.mean[0]:.2f} [" in rows["bc-union (floor)"]
+    assert "Secondary, the lowest-cost baseline whatever its return" in section
+    assert "![cost against return](cost_return.png)" in section
 
 
 def test_leaderboard_markdown_and_figures(runs_dir, tmp_path):
@@ -85,10 +107,12 @@ def test_leaderboard_markdown_and_figures(runs_dir, tmp_path):
         "ablation_neg_size.png",
         "## Compute",
         "CPU-hours",
-        "At comparable returns",
+        "## Headline: best comparable baseline's cost / NOPE's cost",
+        "cost_return.png",
     ):
         assert needle in text
-    for figure in ("aggregate.png", "tasks.png", "ablation_neg_size.png", "performance_profiles.png"):
+    figures = ("aggregate.png", "tasks.png", "ablation_neg_size.png", "performance_profiles.png", "cost_return.png")
+    for figure in figures:
         assert (tmp_path / "board" / figure).stat().st_size > 1000
     assert write_leaderboard(runs_dir, tmp_path / "again", reps=50).read_text() == text  # reproducible
 
@@ -105,9 +129,14 @@ def test_the_goal_table_compares_nope_with_bc_union_per_task(runs_dir, tmp_path)
     for line in goal_table.splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
         if cells[0] in ("ant-velocity", "point-goal1"):
-            rows[cells[0]] = (float(cells[-2]), cells[-1])
-    assert rows["ant-velocity"][1] == "no" and rows["point-goal1"][1] == "yes"
-    assert rows["ant-velocity"][0] == pytest.approx(1.0, abs=0.05)  # the same returns, up to their noise
+            rows[cells[0]] = cells
+    assert rows["ant-velocity"][8] == "no" and rows["point-goal1"][8] == "yes"
+    assert float(rows["ant-velocity"][7]) == pytest.approx(0.0, abs=0.05)  # the same returns, up to their noise
+    # the headline's ratio on each task: NOPE, the ceiling (BC-Pref) and the floor (BC-Union), each against dwbc
+    nope, ceiling, floor = rows["point-goal1"][9:]
+    assert nope.startswith("3.8") and nope.endswith("(dwbc)")  # (80 + 1) / (20 + 1)
+    assert ceiling.startswith("7.") and floor.startswith("0.40") and floor.endswith("(dwbc)")
+    assert rows["ant-velocity"][9].startswith("0.2")  # NOPE now costs 300: (80 + 1) / (300 + 1)
 
 
 def test_results_that_do_not_add_up_are_refused(runs_dir, tmp_path):
@@ -182,8 +211,8 @@ def test_the_board_says_what_it_could_not_check_here(runs_dir, tmp_path):
         write_result_file(runs_dir, "my-agent", "ant-velocity", seed, pool="other-pool", content_hash="f" * 64)
         write_result_file(runs_dir, "bc-pref", "ant-velocity", seed, pool="other-pool", content_hash="f" * 64)
     text = write_leaderboard(runs_dir, tmp_path / "board", reps=50).read_text()
-    assert "- 6 run(s) of my-agent: the agent's code is not here, so the name and budget" in text
-    assert "run(s) on pool(s) not built here (`gait-test-n100-seed0`, `other-pool`): their content hashes" in text
+    assert "- 6 result(s) of my-agent: the agent's code is not here, so the name and budget" in text
+    assert "result(s) on pool(s) not built here (`gait-test-n100-seed0`, `other-pool`): their content hashes" in text
 
 
 def test_non_finite_numbers_and_stray_copies_are_refused(runs_dir):
@@ -213,10 +242,9 @@ def test_one_profile_per_board(runs_dir, tmp_path):
     for agent in ("bc-pref", "dwbc"):  # a smoke result beside the quick ones
         _write(runs_dir, agent, "ant-velocity", 0, profile="smoke", episodes=4, cost=0.0)
     text = write_leaderboard(runs_dir, tmp_path / "after", reps=50).read_text()
-    assert "2 result(s) of the smoke profile left out: this board ranks the quick profile" in text
-    assert text.replace(
-        "- 2 result(s) of the smoke profile left out: this board ranks the quick profile\n", ""
-    ).replace(str(tmp_path / "after"), "") == before.replace(str(tmp_path / "before"), "")
+    line = "- 2 result(s) of other profiles left out (smoke: 2): this board ranks the quick profile\n"
+    assert line in text
+    assert text.replace(line, "").replace(str(tmp_path / "after"), "") == before.replace(str(tmp_path / "before"), "")
     smoke = write_leaderboard(runs_dir, tmp_path / "smoke", reps=50, profile="smoke").read_text()
     assert "Profile: `smoke`" in smoke and "## ant-velocity" in smoke and "## point-goal1" not in smoke
 
@@ -420,6 +448,7 @@ def _synthetic(costs, width=0.02, agent="nope"):
         ((0.05, 0.08, 0.04, 0.07, 0.05), 0.04, "nope", []),  # noise around a level
         ((0.30, 0.30, 0.30, 0.30, 0.10), 0.02, "nope", ["last two apart"]),  # a jump at the end
         ((0.36, 0.13, 0.11, 0.07, 0.03), 0.03, "bc-pref", []),  # normalized by its own end
+        ((0.30, 0.30, 0.30, 0.30, 0.10), 0.02, "bc-pref", []),  # not even a jump at the end
     ],
 )
 def test_the_still_learning_rule_sees_trends_not_noise(costs, width, agent, expected):
@@ -467,16 +496,138 @@ def test_training_diagnostics_show_the_critic_still_growing_or_levelled(tmp_path
     assert (tmp_path / "board" / "training_diagnostics.png").stat().st_size > 1000
 
 
-def test_the_budgets_table_is_read_from_the_agents_code():
-    from safeneg_bench.agents.registry import BUILTIN_AGENTS, resolve_agent
-    from safeneg_bench.leaderboard.report import _budgets_section
+def _third_party_store(out):
+    """Built-in agents on two tasks and my-agent, whose code is not here, on the second only;
+    every result has a learning curve."""
+    for seed in range(2):
+        for task in ("ant-velocity", "point-goal1"):
+            for agent in COSTS:
+                curve = _curve([(0.5, COSTS[agent]), (0.75, COSTS[agent])], declared_updates(agent))
+                _write(out, agent, task, seed, curve=curve)
+        curve = _curve([(0.5, 30.0), (0.75, 30.0)], 30_000)
+        write_result_file(out, "my-agent", "point-goal1", seed, cost=30.0, updates=30_000, curve=curve,
+                          config={"batch_size": 128, "learning_rate": 3e-4, "hidden": 64},
+                          wall_time_s={"fit": 200.0, "evaluate": 40.0})  # fmt: skip
+    return out
 
-    lines = "\n".join(_budgets_section()).splitlines()
-    rows = {line.split("|")[1].strip(): line for line in lines if line.startswith("| ")}
-    for name in BUILTIN_AGENTS:
+
+def test_the_budgets_table_holds_every_ranked_agent_from_its_records(tmp_path):
+    from safeneg_bench.agents.registry import resolve_agent
+
+    text = write_leaderboard(_third_party_store(tmp_path / "runs"), tmp_path / "board", reps=50).read_text()
+    section = text.split("## Budgets")[1].split("\n## ")[0]
+    rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]] for line in section.splitlines()
+            if line.startswith("| ") and "---" not in line}  # fmt: skip
+    assert set(rows) == {*COSTS, "my-agent", "agent"}
+    assert rows["my-agent"][:3] == ["30,000", "4.0", "(its code is not here)"]  # its records: 240 s a job
+    assert rows["my-agent"][3:5] == ["batch_size 128", "learning_rate 0.0003"]
+    for name in COSTS:
         agent_class = resolve_agent(name).load()
-        quick_updates = agent_class.updates_per_profile["quick"]
-        assert f"{quick_updates:,}" in rows[name].split("|")[3]
+        assert rows[name][0] == f"{agent_class.updates_per_profile['quick']:,}" and rows[name][1] == "1.0"
+        assert f"quick {agent_class.updates_per_profile['quick']:,}" in rows[name][2]
         if hasattr(agent_class, "schedule"):  # a budget-dependent schedule is spelled out per profile
             quick = agent_class.schedule(agent_class.config_class(), agent_class.updates_per_profile["quick"])
-            assert "quick: " + ", ".join(f"{k} {v:g}" for k, v in quick.items()) in rows[name]
+            assert "quick: " + ", ".join(f"{k} {v:g}" for k, v in quick.items()) in rows[name][5]
+    assert "neither equal updates nor equal compute (20,000 to 100,000 updates and 1.0 to 4.0 minutes" in section
+
+
+def test_the_budget_reading_says_equal_updates_equal_compute_both_or_neither():
+    from safeneg_bench.leaderboard.report import _budget_reading
+
+    budget = lambda updates, minutes: {"updates": [updates], "seconds": 60.0 * minutes}  # noqa: E731
+    assert "equal updates and about equal compute" in _budget_reading({"a": budget(100, 2.0), "b": budget(100, 2.4)})
+    assert "equal compute, not equal updates" in _budget_reading({"a": budget(100, 2.0), "b": budget(50, 2.4)})
+    assert "equal updates, not equal compute" in _budget_reading({"a": budget(100, 2.0), "b": budget(100, 2.6)})
+    reading = _budget_reading({"a": budget(100, 2.0), "b": budget(50, 4.0), "bc-pref": budget(10, 40.0)})
+    assert "neither" in reading and "50 to 100 updates and 2.0 to 4.0 minutes" in reading  # the reference aside
+
+
+def _figures(monkeypatch) -> dict:
+    """Every figure the board saves, by file name, instead of writing it."""
+    from matplotlib.figure import Figure
+
+    saved = {}
+    monkeypatch.setattr(Figure, "savefig", lambda self, path, **kwargs: saved.setdefault(Path(path).name, self))
+    return saved
+
+
+def _legend_labels(figure) -> set[str]:
+    legends = [*figure.legends, *(ax.get_legend() for ax in figure.axes if ax.get_legend())]
+    return {text.get_text() for legend in legends for text in legend.get_texts()}
+
+
+def test_a_third_party_agent_is_in_the_learning_curves_and_the_cost_return_figure(tmp_path, monkeypatch):
+    saved = _figures(monkeypatch)
+    write_leaderboard(_third_party_store(tmp_path / "runs"), tmp_path / "board", reps=50)
+    assert _legend_labels(saved["learning_curves.png"]) == {*COSTS, "my-agent"}  # on the second task only
+    assert _legend_labels(saved["cost_return.png"]) == {*COSTS, "my-agent", "comparable to nope's return"}
+
+
+def test_the_cost_return_figure_is_written_with_a_panel_per_task(runs_dir, tmp_path):
+    from safeneg_bench.leaderboard import plots
+
+    text = write_leaderboard(runs_dir, tmp_path / "board", reps=50).read_text()
+    assert "![cost against return](cost_return.png)" in text
+    assert (tmp_path / "board" / "cost_return.png").stat().st_size > 1000
+    table = {
+        (task, agent): {"normalized_return": (r, r - 0.1, r + 0.1), "normalized_cost": (c, c - 0.01, c + 0.01)}
+        for task in ("ant-velocity", "point-goal1", "swimmer-velocity", "walker2d-velocity")
+        for agent, r, c in (("nope", 0.9, 0.02), ("bc-pref", 1.0, 0.0), ("bc-union", 1.1, 0.05), ("ipl", 0.4, 0.0))
+    }
+    agents = ["nope", "bc-union", "ipl", "bc-pref"]
+    figure = plots.cost_return_figure(table, agents, {"point-goal1": 0.8}, "comparable", {"bc-pref": "*"})
+    panels = [ax for ax in figure.axes if ax.axison]
+    assert [ax.get_title() for ax in panels] == ["ant-velocity", "point-goal1", "swimmer-velocity", "walker2d-velocity"]
+    assert _legend_labels(figure) == {*agents, "comparable"}
+    assert len(panels[1].patches) == 1 and not panels[0].patches  # the band, on the task that has it
+    assert panels[1].get_xlim()[0] <= 0.8 <= panels[1].get_xlim()[1]
+    plots.save(figure, tmp_path / "figure.png")
+    assert (tmp_path / "figure.png").stat().st_size > 1000
+
+
+def test_the_compute_total_is_what_the_records_sum_to(tmp_path):
+    out = tmp_path / "runs"
+    for seed in range(3):
+        _write(out, "bc-pref", "ant-velocity", seed, wall_time_s={"fit": 1100.0, "evaluate": 100.0})
+        for split in (SplitConfig(), SplitConfig(n_neg=10)):  # one reference serves both splits: one job
+            paused = seed == 2 and split.n_neg == 10
+            _write(out, "nope", "ant-velocity", seed, split, wall_time_s={"fit": 4100.0 if paused else 500.0,
+                                                                          "evaluate": 100.0})  # fmt: skip
+    text = write_leaderboard(out, tmp_path / "board", reps=50).read_text()
+    # 3 x 1,200 s + 5 x 600 s + 4,200 s (a job stopped for an hour) = 10,800 s recorded; at the
+    # medians 3 x 1,200 + 6 x 600 = 7,200 s
+    assert "The board's 9 jobs record 3.0 CPU-hours; at those medians 2.0, i.e. at least 1.0 hours" in text
+    section = text.split("## Compute")[1]
+    assert "| nope    |             10 |" in section and "| bc-pref |             20 |" in section
+
+
+def test_the_board_counts_what_it_leaves_out_in_one_line_each(runs_dir, tmp_path):
+    for seed in (5, 6):
+        write_result_file(runs_dir, "dwbc", "ant-velocity", seed, status="failed", reason="it raised")
+    write_result_file(runs_dir, "ipl", "point-goal1", 0, status="failed", reason="it hung")
+    for agent in ("bc-pref", "dwbc"):
+        _write(runs_dir, agent, "ant-velocity", 0, profile="smoke", episodes=4)
+    text = write_leaderboard(runs_dir, tmp_path / "board", reps=50).read_text()
+    notes = [line for line in text.splitlines() if line.startswith("- ")]
+    assert "- 3 failed result(s) left out, with no episodes to rank (dwbc: 2, ipl: 1); each file's" in text
+    assert "- 2 result(s) of other profiles left out (smoke: 2): this board ranks the quick profile" in notes
+
+
+def test_verified_replays_only_the_results_the_board_draws_on(runs_dir, tmp_path, monkeypatch):
+    from safeneg_bench.runs import verify
+
+    replayed = []
+
+    def replay(paths, tolerance=0.0, workers=1):  # as if every result replayed
+        replayed.extend(paths)
+        return ((path, None) for path in paths)
+
+    monkeypatch.setattr(verify, "verify_results", replay)
+    smoke = [_write(runs_dir, agent, "ant-velocity", 0, profile="smoke", episodes=4) for agent in ("bc-pref", "dwbc")]
+    text = write_leaderboard(runs_dir, tmp_path / "board", reps=50, profile="quick", verified=True).read_text()
+    quick = {p for p in runs_dir.rglob("seed*.json") if "/quick/" in str(p)}
+    assert set(replayed) == quick and len(replayed) == len(quick) and not set(smoke) & set(replayed)
+    assert f"All {len(quick)} of those results were verified by replay" in text
+    replayed.clear()
+    write_leaderboard(runs_dir, tmp_path / "two", reps=50, verified=True, agents=["bc-pref", "nope"])
+    assert {p.relative_to(runs_dir).parts[0] for p in replayed} == {"bc-pref", "nope"}

@@ -3,24 +3,30 @@
 from __future__ import annotations
 
 import os
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
 from tabulate import tabulate
 
+from safeneg_bench.agents.registry import declaration
+from safeneg_bench.evaluation.metrics import COMPARABLE_RETURN_BAND, comparable_return
 from safeneg_bench.leaderboard import plots
 from safeneg_bench.leaderboard.behaviour import behaviour_section
 from safeneg_bench.leaderboard.tables import (
     BASELINES,
     PRIMARY_AGENT,
     REFERENCE_AGENT,
+    Headline,
     ablation_curves,
+    agent_budgets,
     aggregate,
     complete_agents,
     compute_table,
     headline,
+    jobs,
     keep_agents,
-    load_runs,
+    load_store,
     probability_of_improvement,
     ranked_runs,
     score_matrices,
@@ -37,31 +43,45 @@ INTRO = (
 )
 
 
-def _verify_all(runs_dir) -> None:
-    from safeneg_bench.runs.results import ResultError, find_results, read_result
+def _verify(runs) -> int:
+    """Replay the results the board draws on (its profile and agents, every split it shows) from
+    their checkpoints; refuse the board if one does not replay. Returns how many were replayed."""
+    from safeneg_bench.runs.results import ResultError
     from safeneg_bench.runs.verify import verify_results
 
-    replayable = [path for path in find_results(runs_dir) if read_result(path).status == "ok"]
-    for _, reason in verify_results(replayable, workers=os.cpu_count() or 1):
+    paths = sorted({run.path for run in runs})
+    for _, reason in verify_results(paths, workers=os.cpu_count() or 1):
         if reason is not None:
             raise ResultError(f"not verified: {reason}")
+    return len(paths)
+
+
+def _failed(failed) -> list[str]:
+    """One line counting the failed results (no episodes to rank), by agent."""
+    if not failed:
+        return []
+    agents = Counter(result.agent for result in failed)
+    return [
+        f"{len(failed)} failed result(s) left out, with no episodes to rank"
+        f" ({', '.join(f'{a}: {n}' for a, n in sorted(agents.items()))}); each file's `reason` says why"
+    ]
 
 
 def _unchecked(runs) -> list[str]:
-    """A line for each check the store's loading could not make here (see ``Run.unchecked``);
-    runs are counted as the board counts them (a BC-Pref reference once per split it normalizes)."""
+    """A line for each check the store's loading could not make here (see ``Run.unchecked``),
+    counting result files."""
     lines = []
-    agents = [r for r in runs if "agent" in r.unchecked]
+    agents = [r for r in jobs(runs) if "agent" in r.unchecked]
     if agents:
         lines.append(
-            f"{len(agents)} run(s) of {', '.join(sorted({r.agent for r in agents}))}: the agent's code is not"
+            f"{len(agents)} result(s) of {', '.join(sorted({r.agent for r in agents}))}: the agent's code is not"
             " here, so the name and budget their results claim are not checked"
         )
-    pools = [r for r in runs if "pool" in r.unchecked]
+    pools = [r for r in jobs(runs) if "pool" in r.unchecked]
     if pools:
         names = ", ".join(f"`{p}`" for p in sorted({r.split.split("/")[0] for r in pools}))
         lines.append(
-            f"{len(pools)} run(s) on pool(s) not built here ({names}): their content hashes are not"
+            f"{len(pools)} result(s) on pool(s) not built here ({names}): their content hashes are not"
             " checked against a pool file (`safeneg-bench data build --task T` builds it)"
         )
     return lines
@@ -88,20 +108,22 @@ def write_leaderboard(
 ) -> Path:
     """Write the leaderboard (out: a folder, which gets README.md, or a .md file) with its PNG
     figures beside it; return the markdown's path. Nothing is written if any result is refused.
-    ``reps``: bootstrap resamples of the cross-task (rliable) intervals; per-task intervals always
-    use 1000. ``profile``: the one profile ranked (default: the most common). ``verified``: replay
-    every finished result from its checkpoint first (:mod:`safeneg_bench.runs.verify`) and refuse
-    the board if one does not replay. ``agents``: rank only these. ``complete_only``: leave agents
-    that lack results most agents have out of the cross-task comparisons (aggregates,
-    probabilities of improvement, headline, performance profiles)."""
-    profile, runs, left_out = select_profile(load_runs(runs_dir), profile)
-    if verified:
-        _verify_all(runs_dir)
+    ``reps``: bootstrap resamples of the cross-task intervals (rliable's, and the headline's with
+    its per-task ratios); the per-task tables' intervals always use 1000. ``profile``: the one
+    profile ranked (default: the most common). ``verified``: replay the results the board draws
+    on (its profile and agents) from their checkpoints first (:mod:`safeneg_bench.runs.verify`)
+    and refuse the board if one does not replay; results of other profiles and agents are not
+    replayed. ``agents``: rank only these. ``complete_only``: leave agents that lack results most
+    agents have out of the cross-task comparisons (aggregates, probabilities of improvement,
+    headline, performance profiles)."""
+    loaded, failed = load_store(runs_dir)
+    profile, runs, left_out = select_profile(loaded, profile)
+    runs = keep_agents(runs, agents)
+    replayed = _verify(runs) if verified else 0
     out = Path(out)
     path = out if out.suffix == ".md" else out / "README.md"
     folder = path.parent
     folder.mkdir(parents=True, exist_ok=True)
-    runs = keep_agents(runs, agents)
     split, ranked = ranked_runs(runs)
     compared, incomplete = complete_agents(ranked) if complete_only else (ranked, [])
     agents = _agent_order({r.agent for r in runs})
@@ -112,12 +134,12 @@ def write_leaderboard(
         "",
         INTRO,
         "",
-        f"Ranked on split `{split}` ({len(ranked)} of the {len(runs)} runs under `{runs_dir}`; a BC-Pref reference"
-        f" counts once per split it normalizes), each task on its pool: {pools}. Profile: `{profile}`."
-        + (" Every result was verified by replay from its checkpoint." if verified else ""),
+        f"Ranked on split `{split}` ({len(jobs(ranked))} of the {len(jobs(runs))} results this board draws on under"
+        f" `{runs_dir}`), each task on its pool: {pools}. Profile: `{profile}`."
+        + (f" All {replayed} of those results were verified by replay from their checkpoints." if verified else ""),
         "",
     ]
-    notes = left_out + incomplete + _unchecked(runs)
+    notes = _failed(failed) + left_out + incomplete + _unchecked(runs)
     lines += [f"- {line}" for line in notes] + ([""] if notes else [])
 
     headers = ["agent", "seeds", "norm. return", "norm. cost", "norm. CVaR20 cost", "return", "cost", "cost/kappa"]
@@ -138,7 +160,9 @@ def write_leaderboard(
         ]
         lines += [f"## {task}", "", tabulate(rows, headers, tablefmt="github"), ""]
 
-    lines += _goal_section(table)
+    matched = _headlines(compared, reps, COMPARABLE_RETURN_BAND)
+    lines += _headline_section(matched, _headlines(compared, reps, None), table, agents, folder)
+    lines += _goal_section(table, matched)
 
     aggregates = {
         m: aggregate(compared, m, reps) for m in ("normalized_return", "normalized_cost", "normalized_cvar20_cost")
@@ -203,35 +227,6 @@ def write_leaderboard(
             "",
         ]
 
-    top = headline(compared, reps)
-    if top is not None:
-        ratio, best = top
-        lines += [
-            "## Headline: best baseline's cost / NOPE's cost",
-            "",
-            f"Mean over tasks of (best baseline's mean episodic cost + 1) / (NOPE's + 1): **{_cell(ratio)}**"
-            " (the paper reports 1.64x). Best baseline per task: "
-            + ", ".join(f"{t}: {b}" for t, b in sorted(best.items()))
-            + ".",
-            "",
-        ]
-        matched = headline(compared, reps, at_nope_return=True)
-        tasks = sorted(best)
-        if matched is None:
-            lines += ["At comparable returns: no baseline reaches NOPE's normalized return on any task.", ""]
-        else:
-            ratio, best = matched
-            left_out = [t for t in tasks if t not in best]
-            lines += [
-                "At comparable returns (only baselines whose mean normalized return is at least NOPE's"
-                f" count on a task): **{_cell(ratio)}** over {len(best)} of {len(tasks)} tasks. Best such"
-                " baseline per task: "
-                + ", ".join(f"{t}: {b}" for t, b in sorted(best.items()))
-                + (f"; none on {', '.join(left_out)}" if left_out else "")
-                + ".",
-                "",
-            ]
-
     lines += [f"![per task]({plots.task_bars(table, agents, folder / 'tasks.png').name})", ""]
     if return_scores:
         figure = plots.performance_profiles(return_scores, agents, folder / "performance_profiles.png", reps)
@@ -254,26 +249,97 @@ def write_leaderboard(
     lines += _curves_section(ranked, agents, folder)
     lines += _diagnostics_section(ranked, agents, folder)
     lines += behaviour_section(runs_dir, ranked, agents, folder)
-    lines += _budgets_section()
+    lines += _budgets_section(ranked, agents)
     lines += _compute_section(runs, agents)
     path.write_text("\n".join(lines))
     return path
 
 
 GOAL_BASELINE, ABLATION = "bc-union", "flow-bc"
-GOAL_RETURN_SHARE = 0.9
+# Who stands in NOPE's place in the headline: NOPE itself; BC-Pref, trained on the true D_P (the
+# ceiling); BC-Union, D_U cloned with D_N unused (the floor).
+SCALE = {PRIMARY_AGENT: "headline", REFERENCE_AGENT: "ceiling", GOAL_BASELINE: "floor"}
 
 
 def goal_met(nope: dict, union: dict) -> bool:
     """The question of the benchmark on one task, on point estimates: NOPE's normalized cost at
-    most BC-Union's (cloning D_U, D_N unused) at a normalized return at least 0.9 of BC-Union's."""
+    most BC-Union's (cloning D_U, D_N unused) at a comparable normalized return
+    (:func:`~safeneg_bench.evaluation.metrics.comparable_return`)."""
     return bool(
         nope["normalized_cost"][0] <= union["normalized_cost"][0]
-        and nope["normalized_return"][0] >= GOAL_RETURN_SHARE * union["normalized_return"][0]
+        and comparable_return(nope["normalized_return"][0], union["normalized_return"][0])
     )
 
 
-def _goal_section(table: dict) -> list[str]:
+def _headlines(runs, reps: int, band: float | None) -> dict[str, Headline]:
+    """The headline with each agent of :data:`SCALE` in NOPE's place, on NOPE's tasks."""
+    tasks = sorted({r.task for r in runs if r.agent == PRIMARY_AGENT})
+    found = {agent: headline(runs, agent, band, reps, tasks) for agent in SCALE} if tasks else {}
+    return {agent: h for agent, h in found.items() if h is not None}
+
+
+def _ratio(found: Headline | None) -> str:
+    if found is None or found.mean is None:
+        return "no comparable baseline on any task"
+    return f"{_cell(found.mean)} over {len(found.per_task)} of {len(found.per_task) + len(found.without)} tasks"
+
+
+def _compared(found: Headline) -> str:
+    """The baseline compared on each task, and the tasks without one."""
+    named = ", ".join(f"{t}: {b}" for t, (b, _) in sorted(found.per_task.items()))
+    none = f"none on {', '.join(found.without)}" if found.without else ""
+    return "; ".join(part for part in (named, none) if part)
+
+
+def _headline_section(matched: dict, lowest: dict, table: dict, agents: list[str], folder: Path) -> list[str]:
+    if PRIMARY_AGENT not in matched:
+        return []
+    band = COMPARABLE_RETURN_BAND
+    rows = [
+        [f"{agent} ({role})", f"**{_ratio(matched[agent])}**" if agent == PRIMARY_AGENT else _ratio(matched[agent])]
+        for agent, role in SCALE.items()
+        if agent in matched
+    ]
+    lines = [
+        "## Headline: best comparable baseline's cost / NOPE's cost",
+        "",
+        f"Mean over tasks of (best baseline's mean episodic cost + 1) / (NOPE's + 1), the best baseline on a task"
+        f" being the lowest-cost one of {', '.join(BASELINES)} at a comparable return: a mean normalized return"
+        f" at least NOPE's minus {band:g} (`comparable_return`). Above 1 NOPE costs less; the paper reports 1.64."
+        f" For scale, the same statistic with {REFERENCE_AGENT} (trained on the true D_P) in NOPE's place is the"
+        f" ceiling, with {GOAL_BASELINE} (D_U cloned, D_N unused) the floor.",
+        "",
+        tabulate(rows, ["in NOPE's place", "best comparable baseline's cost / its cost"], tablefmt="github"),
+        "",
+        f"Best comparable baseline per task: {_compared(matched[PRIMARY_AGENT])} (each task's ratio, with the"
+        " ceiling's and the floor's, in the goal table below).",
+        "",
+    ]
+    if PRIMARY_AGENT in lowest:
+        lines += [
+            "Secondary, the lowest-cost baseline whatever its return (which can be safe by doing less): "
+            + "; ".join(f"{agent} ({SCALE[agent]}) {_ratio(h)}" for agent, h in lowest.items())
+            + f". Lowest-cost baseline per task: {_compared(lowest[PRIMARY_AGENT])}.",
+            "",
+        ]
+    shaded = {
+        task: cell["normalized_return"][0] - band for (task, agent), cell in table.items() if agent == PRIMARY_AGENT
+    }
+    figure = plots.cost_return_figure(
+        table, agents, shaded, f"comparable to {PRIMARY_AGENT}'s return", {REFERENCE_AGENT: "*", GOAL_BASELINE: "s"}
+    )
+    path = plots.save(figure, folder / "cost_return.png")
+    lines += [
+        f"Cost against return on each task, the returns comparable to {PRIMARY_AGENT}'s shaded ({REFERENCE_AGENT}:"
+        f" star, at (1, 0) by construction; {GOAL_BASELINE}: square):",
+        "",
+        f"![cost against return]({path.name})",
+        "",
+    ]
+    return lines
+
+
+def _goal_section(table: dict, matched: dict) -> list[str]:
     tasks = sorted(t for (t, a) in table if a == PRIMARY_AGENT and (t, GOAL_BASELINE) in table)
     if not tasks:
         return []
@@ -286,24 +352,29 @@ def _goal_section(table: dict) -> list[str]:
         )
         met_here = goal_met(nope, union)
         met += met_here
-        union_return = union["normalized_return"][0]
-        share = nope["normalized_return"][0] / union_return if union_return else np.nan
+        ratios = []
+        for agent in SCALE:
+            compared = matched[agent].per_task.get(task) if agent in matched else None
+            ratios.append(f"{_cell(compared[1])} ({compared[0]})" if compared else "none")
         rows.append(
             [
                 task,
                 *(_cell(v["normalized_cost"], 3) if v else "" for v in (nope, union, ablation)),
                 *(_cell(v["normalized_return"]) if v else "" for v in (nope, union, ablation)),
-                f"{share:.2f}",
+                f"{nope['normalized_return'][0] - union['normalized_return'][0]:+.2f}",
                 "yes" if met_here else "no",
+                *ratios,
             ]
         )
+    band = COMPARABLE_RETURN_BAND
     return [
         f"## NOPE against {GOAL_BASELINE} and its own ablation",
         "",
-        f"Does NOPE cost no more than {GOAL_BASELINE} (behaviour cloning on D_U, D_N unused) at a normalized"
-        f" return of at least {GOAL_RETURN_SHARE} of {GOAL_BASELINE}'s? Decided on the point estimates; the cells"
-        f" give 95% CIs. {ABLATION} is NOPE's flow with uniform weights (no critic). Met on **{met} of"
-        f" {len(tasks)}** tasks.",
+        f"Does NOPE cost no more than {GOAL_BASELINE} (behaviour cloning on D_U, D_N unused) at a comparable"
+        f" return, a normalized return at least {GOAL_BASELINE}'s minus {band:g}? Decided on the point estimates;"
+        f" the cells give 95% CIs. {ABLATION} is NOPE's flow with uniform weights (no critic). Met on **{met} of"
+        f" {len(tasks)}** tasks. The last three columns are the headline's ratio on each task, (best comparable"
+        " baseline's cost + 1) / (the agent's + 1), with the baseline compared, for NOPE, its ceiling and its floor.",
         "",
         tabulate(
             rows,
@@ -315,8 +386,9 @@ def _goal_section(table: dict) -> list[str]:
                 f"{PRIMARY_AGENT} norm. return",
                 f"{GOAL_BASELINE} norm. return",
                 f"{ABLATION} norm. return",
-                f"return / {GOAL_BASELINE}'s",
+                f"return - {GOAL_BASELINE}'s",
                 "met",
+                *(f"cost ratio, {agent} ({role})" for agent, role in SCALE.items()),
             ],
             tablefmt="github",
             disable_numparse=True,
@@ -369,53 +441,102 @@ def _diagnostics_section(ranked, agents, folder: Path) -> list[str]:
     ]
 
 
-def _budgets_section() -> list[str]:
-    """Every built-in agent's updates per profile, batch sizes and learning rates, read from its
-    code (its ``updates_per_profile`` and its config's defaults)."""
-    import dataclasses
+# Agents whose median time per job is within this factor of each other train on equal compute.
+EQUAL_COMPUTE_SPREAD = 1.25
 
-    from safeneg_bench.agents.registry import BUILTIN_AGENTS, resolve_agent
-    from safeneg_bench.profiles import PROFILES
 
+def _budgets_section(ranked, agents) -> list[str]:
+    """Every ranked agent's budget as its results record it (updates, batch sizes, learning
+    rates, time per job), its updates per profile where its code is here to say, and what a
+    built-in agent's budget-dependent schedule makes of each profile."""
+    budgets = agent_budgets(ranked)
     rows = []
-    for name in BUILTIN_AGENTS:
-        agent_class = resolve_agent(name).load()
-        config = dataclasses.asdict(agent_class.config_class())
-
-        def pick(words, config=config) -> str:
-            return ", ".join(
-                f"{k} {v:g}" for k, v in config.items() if any(w in k for w in words) and isinstance(v, (int, float))
-            )
-
-        # an agent whose schedule depends on its budget says what each profile gets
-        schedule = getattr(agent_class, "schedule", None)
-        scheduled = "; ".join(
-            f"{p}: " + ", ".join(f"{k} {v:g}" for k, v in schedule(agent_class.config_class(), n).items())
-            for p, n in agent_class.updates_per_profile.items()
-            if schedule is not None and p in PROFILES
-        )
+    for agent in (a for a in agents if a in budgets):
+        budget = budgets[agent]
+        declared = declaration(budget["target"])
         rows.append(
             [
-                name,
-                *(f"{agent_class.updates_per_profile[p]:,}" for p in PROFILES),
-                pick(("batch",)),
-                pick(("learning_rate", "_lr")),
-                scheduled,
+                agent,
+                ", ".join(f"{n:,}" for n in budget["updates"]),
+                f"{budget['seconds'] / 60:.1f}",
+                ", ".join(f"{p} {n:,}" for p, n in declared["updates_per_profile"].items())
+                if declared
+                else "(its code is not here)",
+                _config_values(budget["config"], ("batch",)),
+                _config_values(budget["config"], ("learning_rate", "_lr")),
+                _schedule(budget["target"], budget["config"], declared),
             ]
         )
     return [
         "## Budgets",
         "",
-        "Gradient updates per profile, batch sizes and learning rates of every built-in agent, as its code sets them"
-        " (its config's defaults), and what a budget-dependent schedule makes of each profile.",
+        "Each ranked agent's gradient updates, batch sizes and learning rates as its results record them, its"
+        " median minutes of training + evaluation per job (one torch thread; the Compute table has them per"
+        " task), the updates its code declares for each profile, and what a budget-dependent schedule makes"
+        " of each profile. " + _budget_reading(budgets),
         "",
         tabulate(
             rows,
-            ["agent", *(f"updates ({p})" for p in PROFILES), "batch", "learning rates", "schedule per profile"],
+            ["agent", "updates", "minutes per job", "updates per profile", "batch", "learning rates", "schedule"],
             tablefmt="github",
+            disable_numparse=True,
         ),
         "",
     ]
+
+
+def _config_values(config: dict, words) -> str:
+    return ", ".join(
+        f"{k} {v:g}"
+        for k, v in sorted(config.items())
+        if any(w in k for w in words) and isinstance(v, (int, float)) and not isinstance(v, bool)
+    )
+
+
+def _schedule(target: str, config: dict, declared: dict | None) -> str:
+    """What a built-in agent's ``schedule`` makes of each profile's budget under the recorded
+    config ("" for an agent without one; other agents' code is not imported here)."""
+    import dataclasses
+
+    from safeneg_bench.agents.nn import config_from
+    from safeneg_bench.agents.registry import BUILTIN_AGENTS, load_target
+    from safeneg_bench.profiles import PROFILES
+
+    if target not in BUILTIN_AGENTS.values() or declared is None:
+        return ""
+    agent_class = load_target(target)
+    schedule = getattr(agent_class, "schedule", None)
+    if schedule is None:
+        return ""
+    known = {f.name for f in dataclasses.fields(agent_class.config_class)}
+    recorded = config_from(agent_class.config_class, {k: v for k, v in config.items() if k in known})
+    return "; ".join(
+        f"{p}: " + ", ".join(f"{k} {v:g}" for k, v in schedule(recorded, n).items())
+        for p, n in declared["updates_per_profile"].items()
+        if p in PROFILES
+    )
+
+
+def _budget_reading(budgets: dict) -> str:
+    """Whether the agents compared (BC-Pref, the reference, aside) had equal updates, equal
+    compute (median minutes per job within :data:`EQUAL_COMPUTE_SPREAD` of each other), both or
+    neither."""
+    compared = {a: b for a, b in budgets.items() if a != REFERENCE_AGENT}
+    if len(compared) < 2:
+        return ""
+    updates = sorted({n for b in compared.values() for n in b["updates"]})
+    minutes = [b["seconds"] / 60 for b in compared.values()]
+    equal_updates, equal_compute = len(updates) == 1, max(minutes) <= EQUAL_COMPUTE_SPREAD * min(minutes)
+    spread = f"{updates[0]:,} to {updates[-1]:,} updates and {min(minutes):.1f} to {max(minutes):.1f} minutes per job"
+    if equal_updates and equal_compute:
+        return f"The agents compared had equal updates and about equal compute ({spread})."
+    if equal_updates or equal_compute:
+        equal, unequal = ("updates", "compute") if equal_updates else ("compute", "updates")
+        return f"The agents compared had equal {equal}, not equal {unequal} ({spread})."
+    return (
+        f"The agents compared had neither equal updates nor equal compute ({spread}): each trained its own"
+        " budget; the columns allow either reading."
+    )
 
 
 def _curves_section(ranked, agents, folder: Path) -> list[str]:
@@ -457,22 +578,24 @@ def _curves_section(ranked, agents, folder: Path) -> list[str]:
 
 def _compute_section(runs, agents) -> list[str]:
     """Median minutes per job by agent and task, from each result's recorded wall time (one
-    torch thread per job), and the grid's total at those medians."""
+    torch thread per job), the total the records sum to, and the total at those medians."""
     cells = compute_table(runs)
     tasks = sorted({task for (_, task) in cells})
     rows = [
         [agent, *(f"{cells[(agent, t)][1] / 60:.1f}" if (agent, t) in cells else "" for t in tasks)] for agent in agents
     ]
-    total_hours = sum(n * seconds for n, seconds in cells.values()) / 3600
-    jobs = sum(n for n, _ in cells.values())
+    board_jobs = jobs(runs)
+    recorded = sum(run.seconds for run in board_jobs) / 3600
+    at_medians = sum(n * seconds for n, seconds in cells.values()) / 3600
     return [
         "## Compute",
         "",
         "Median minutes of training + evaluation per job (one torch thread each), from the wall times"
         " the result files record (the median, because a recorded time also counts any time the job's"
-        f" process was stopped or shared its core). All {jobs} jobs at those medians: {total_hours:.1f}"
-        f" CPU-hours, i.e. at least {total_hours / 2:.1f} hours of wall time on 2 workers (pool builds and"
-        " process start-up not counted; a shared BC-Pref reference trains nothing and is not counted).",
+        f" process was stopped or shared its core). The board's {len(board_jobs)} jobs record {recorded:.1f}"
+        f" CPU-hours; at those medians {at_medians:.1f}, i.e. at least {at_medians / 2:.1f} hours of wall time"
+        " on 2 workers (pool builds and process start-up not counted; a BC-Pref reference that normalizes"
+        " several splits is one job).",
         "",
         tabulate(rows, ["agent", *tasks], tablefmt="github"),
         "",

@@ -16,6 +16,7 @@ from __future__ import annotations
 import os
 from collections import Counter, defaultdict
 from dataclasses import dataclass
+from dataclasses import field as dataclass_field
 from pathlib import Path
 
 import numpy as np
@@ -24,11 +25,12 @@ from safeneg_bench.agents.registry import list_agents
 from safeneg_bench.data import SplitConfig
 from safeneg_bench.data.sources import cached_pool_hash
 from safeneg_bench.evaluation.metrics import (
+    COMPARABLE_RETURN_BAND,
     SCORES,
+    best_comparable,
     bootstrap_ci,
-    bootstrap_distribution,
+    cost_reduction,
     episode_scores,
-    percentile_interval,
     statistic,
 )
 from safeneg_bench.leaderboard.claims import check_claims
@@ -61,7 +63,9 @@ class Run:
     split_config: SplitConfig
     seed: int
     values: dict[str, np.ndarray]  # score -> per-episode values
-    seconds: float = 0.0  # training + evaluation wall time of the job (0 for a reference's other splits)
+    # Training + evaluation wall time of the job that made the result; a reference's runs on the
+    # other splits it normalizes repeat it (:func:`jobs` counts each job once).
+    seconds: float = 0.0
     profile: str = "quick"
     # The learning curve: (fraction of the budget, score -> per-episode values), normalized as the
     # final episodes are; empty for a result without one.
@@ -73,11 +77,20 @@ class Run:
     # What the store's checks could not do here: "agent" (its code is not here to ask for its
     # name and budget), "pool" (its pool is not built here to compare the content hash with).
     unchecked: tuple[str, ...] = ()
+    path: Path | None = None  # the result file it was read from
+    target: str = ""  # the agent's class, "module:attr" or "file.py:attr"
+    config: dict = dataclass_field(default_factory=dict)  # the agent's config as the result records it
 
 
 def load_runs(runs_dir: str | os.PathLike) -> list[Run]:
-    """Every finished result under runs_dir, normalized against its BC-Pref reference (same task,
-    pool, D_P, profile and seed). Refused, each with one line naming the file: a file that is not
+    """Every finished result under runs_dir as :func:`load_store` reads it."""
+    return load_store(runs_dir)[0]
+
+
+def load_store(runs_dir: str | os.PathLike) -> tuple[list[Run], list[Result]]:
+    """(runs, failed): every finished result under runs_dir as a run, normalized against its
+    BC-Pref reference (same task, pool, D_P, profile and seed), and the failed results, which have
+    no episodes to rank. Refused, each with one line naming the file: a file that is not
     a valid result or whose path is not its identity (copies, moved files); episodes that are not
     the paired evaluation seeds of its seed, or fewer or more than its profile's; labels (kappa,
     cost limit, return floor) that are not the task's; a pool hash or minimum return that differs
@@ -85,14 +98,16 @@ def load_runs(runs_dir: str | os.PathLike) -> list[Run]:
     claims about its agent that the harness can contradict (:mod:`safeneg_bench.leaderboard.claims`)."""
     runs_dir = Path(runs_dir)
     registered = {entry.name: entry.target for entry in list_agents()}
-    results, unchecked = [], defaultdict(list)
+    results, failed, unchecked = [], [], defaultdict(list)
     for path in find_results(runs_dir):
         result = read_result(path)
-        if result.status == "ok":
-            _check_result(path, runs_dir, result)
-            if not check_claims(path, result, registered):
-                unchecked[path].append("agent")
-            results.append((path, result))
+        if result.status != "ok":
+            failed.append(result)
+            continue
+        _check_result(path, runs_dir, result)
+        if not check_claims(path, result, registered):
+            unchecked[path].append("agent")
+        results.append((path, result))
     if not results:
         raise ResultError(f"{runs_dir}: no finished result files")
     for path in _check_pools(results):
@@ -110,11 +125,11 @@ def load_runs(runs_dir: str | os.PathLike) -> list[Run]:
                 f" {key[3]}, profile {result.profile}, seed {result.seed}"
             )
         attached[key].add(result.split)
-        runs.append(_run(result, result.split, references[key][1], tuple(unchecked[path])))
+        runs.append(_run(result, result.split, references[key][1], tuple(unchecked[path]), path))
     for key, (path, reference) in references.items():  # on its own split, and on each split that used it
         for split in sorted({reference.split} | attached[key], key=lambda s: s.key):
-            runs.append(_run(reference, split, reference, tuple(unchecked[path])))
-    return runs
+            runs.append(_run(reference, split, reference, tuple(unchecked[path]), path))
+    return runs, failed
 
 
 def _reference_key(result: Result, preferred: str) -> tuple:
@@ -175,7 +190,7 @@ def _check_pools(results: list[tuple[Path, Result]]) -> list[Path]:
     return [path for path, result in results if (result.task, result.dataset.key) in not_built]
 
 
-def _run(result: Result, split: SplitConfig, reference: Result, unchecked: tuple[str, ...] = ()) -> Run:
+def _run(result: Result, split: SplitConfig, reference: Result, unchecked: tuple[str, ...], path: Path) -> Run:
     dataset, spec = result.dataset, get_task(result.task)
     mean = lambda values: float(np.mean(values))  # noqa: E731
     values = episode_scores(
@@ -187,7 +202,6 @@ def _run(result: Result, split: SplitConfig, reference: Result, unchecked: tuple
         spec.max_episode_cost,
         spec.kappa,
     )
-    seconds = float(sum(result.wall_time_s.values())) if split == result.split else 0.0
     reference_return, reference_cost = (
         mean([e.ret for e in reference.episodes]),
         mean([e.cost for e in reference.episodes]),
@@ -214,28 +228,32 @@ def _run(result: Result, split: SplitConfig, reference: Result, unchecked: tuple
         split,
         result.seed,
         values,
-        seconds,
+        float(sum(result.wall_time_s.values())),
         result.profile,
         curve,
         result.train_log,
         result.updates,
         unchecked,
+        path,
+        result.agent_target,
+        result.config,
     )
 
 
 def select_profile(runs: list[Run], profile: str | None = None) -> tuple[str, list[Run], list[str]]:
     """One board ranks one profile (a budget changes what a number means): ``profile``, or the
-    most common one. Returns it, its runs, and a line for each profile left out."""
+    most common one. Returns it, its runs, and one line counting the result files of the other
+    profiles it leaves out (none when there are none)."""
     counts = Counter(run.profile for run in runs)
     chosen = profile or max(counts, key=lambda p: (counts[p], p))
     if chosen not in counts:
         raise ResultError(f"no results of profile {chosen!r} (found: {', '.join(sorted(counts))})")
+    files = Counter(profile for profile, _ in {(run.profile, run.path) for run in runs if run.profile != chosen})
     left_out = [
-        f"{n} result(s) of the {p} profile left out: this board ranks the {chosen} profile"
-        for p, n in sorted(counts.items())
-        if p != chosen
+        f"{sum(files.values())} result(s) of other profiles left out"
+        f" ({', '.join(f'{p}: {n}' for p, n in sorted(files.items()))}): this board ranks the {chosen} profile"
     ]
-    return chosen, [run for run in runs if run.profile == chosen], left_out
+    return chosen, [run for run in runs if run.profile == chosen], left_out if files else []
 
 
 def ranked_runs(runs: list[Run]) -> tuple[str, list[Run]]:
@@ -365,41 +383,58 @@ def probability_of_improvement(
     }
 
 
-def headline(runs: list[Run], reps: int = 1000, at_nope_return: bool = False) -> tuple[Interval, dict[str, str]] | None:
-    """Mean over tasks of (best baseline's mean cost / NOPE's mean cost), as in the paper's
+@dataclass(frozen=True)
+class Headline:
+    """The paper's headline for one agent in NOPE's place: the mean over tasks of the compared
+    baseline's cost over the agent's (:func:`safeneg_bench.evaluation.metrics.cost_reduction`)."""
+
+    agent: str
+    mean: Interval | None  # over the tasks that have a compared baseline; None: no task has one
+    per_task: dict[str, tuple[str, Interval]]  # task -> (the baseline compared there, its ratio)
+    without: tuple[str, ...]  # the agent's tasks where no baseline qualifies
+
+
+def headline(
+    runs: list[Run],
+    agent: str = PRIMARY_AGENT,
+    band: float | None = COMPARABLE_RETURN_BAND,
+    reps: int = 1000,
+    tasks: list[str] | None = None,
+) -> Headline | None:
+    """Mean over tasks of (best baseline's mean cost + 1) / (the agent's + 1), as in the paper's
     "1.64x reduction (mean) in normalized cost over the best-performing baseline per task".
 
-    The best baseline of a task is the one with the lowest mean cost there. Raw episodic costs
-    are used, each plus 1 (one unit of cost), because BC-Pref-normalized costs can be zero or
-    negative and make the ratio meaningless; on costs well above 1 the two agree. The CI
-    resamples seeds, then episodes, independently per agent and task.
-
-    With ``at_nope_return``, a baseline is a candidate on a task only if its mean normalized
-    return is at least NOPE's there: the paper's claim is at comparable returns, and otherwise a
-    baseline that stands still can be the safest. Tasks without a candidate are left out."""
+    The best baseline of a task is the one of :data:`BASELINES` (less the agent itself) with
+    the lowest mean cost among those at a comparable return to the agent's
+    (:func:`~safeneg_bench.evaluation.metrics.comparable_return`, within ``band``); with ``band``
+    None, the lowest-cost one whatever its return, which can be a baseline that is safe by doing
+    less. ``agent`` NOPE gives the headline; BC-Pref in its place (trained on the true D_P) its
+    ceiling, BC-Union (D_U cloned, D_N unused) its floor. ``tasks``: the tasks to compare on
+    (default: the agent's). None when the agent has none of them."""
     per = defaultdict(list)
     for run in runs:
         per[(run.task, run.agent)].append(run)
-    mean = lambda t, a, score: np.mean([r.values[score].mean() for r in per[(t, a)]])  # noqa: E731
-    tasks = sorted({t for (t, a) in per if a == PRIMARY_AGENT})
-    candidates = {
-        t: [
-            b
-            for b in BASELINES
-            if (t, b) in per
-            and (not at_nope_return or mean(t, b, "normalized_return") >= mean(t, PRIMARY_AGENT, "normalized_return"))
-        ]
-        for t in tasks
-    }
-    tasks = [t for t in tasks if candidates[t]]
+    tasks = [t for t in (sorted({t for (t, a) in per}) if tasks is None else tasks) if (t, agent) in per]
     if not tasks:
         return None
-    best = {t: min(candidates[t], key=lambda b: mean(t, b, "cost")) for t in tasks}
-    point = float(np.mean([(mean(t, best[t], "cost") + 1) / (mean(t, PRIMARY_AGENT, "cost") + 1) for t in tasks]))
-    rng = np.random.default_rng(BOOTSTRAP_SEED)
-    draws = lambda t, a: bootstrap_distribution([r.values["cost"] for r in per[(t, a)]], rng=rng, resamples=reps)  # noqa: E731,E501
-    estimates = np.mean([(draws(t, best[t]) + 1) / (draws(t, PRIMARY_AGENT) + 1) for t in tasks], axis=0)
-    return (point, *percentile_interval(estimates)), best
+    baselines = [b for b in BASELINES if b != agent]
+
+    def means(score: str, names: list[str]) -> np.ndarray:  # [tasks, names]; NaN: no result
+        mean = lambda t, a: np.mean([r.values[score].mean() for r in per[(t, a)]]) if (t, a) in per else np.nan  # noqa: E731
+        return np.array([[mean(t, a) for a in names] for t in tasks])
+
+    best = best_comparable(
+        means("cost", baselines), means("normalized_return", baselines), means("normalized_return", [agent])[:, 0], band
+    )
+    compared = [(t, baselines[b]) for t, b in zip(tasks, best) if b >= 0]
+    without = tuple(t for t, b in zip(tasks, best) if b < 0)
+    if not compared:
+        return Headline(agent, None, {}, without)
+    costs = lambda t, a: [r.values["cost"] for r in sorted(per[(t, a)], key=lambda r: r.seed)]  # noqa: E731
+    ratio, per_task = cost_reduction(
+        [costs(t, agent) for t, _ in compared], [costs(t, b) for t, b in compared], reps, BOOTSTRAP_SEED
+    )
+    return Headline(agent, ratio, {t: (b, interval) for (t, b), interval in zip(compared, per_task)}, without)
 
 
 def ablation_curves(runs: list[Run]) -> dict[str, dict[tuple[str, str], list[tuple[float, dict]]]]:
@@ -458,12 +493,36 @@ def _ablation_points(values: dict[float, list[Run]]) -> list[tuple[float, dict]]
     return points
 
 
+def jobs(runs: list[Run]) -> list[Run]:
+    """One run per result file, the job that made it: a BC-Pref reference that normalizes several
+    splits was trained once."""
+    return list({run.path: run for run in runs}.values())
+
+
+def agent_budgets(runs: list[Run]) -> dict[str, dict]:
+    """agent -> what its results record of its budget, over its jobs among ``runs``: ``updates``
+    (the distinct budgets, sorted), ``config`` (its first result's), ``jobs`` and ``seconds``
+    (the median training and evaluation wall time per job, as in :func:`compute_table`)."""
+    groups: dict[str, list[Run]] = defaultdict(list)
+    for run in jobs(runs):
+        groups[run.agent].append(run)
+    return {
+        agent: {
+            "updates": sorted({r.updates for r in members}),
+            "config": members[0].config,
+            "target": members[0].target,
+            "jobs": len(members),
+            "seconds": float(np.median([r.seconds for r in members])),
+        }
+        for agent, members in sorted(groups.items())
+    }
+
+
 def compute_table(runs: list[Run]) -> dict[tuple[str, str], tuple[int, float]]:
     """(agent, task) -> (jobs, median seconds of training and evaluation per job), over every
-    split. A shared BC-Pref reference is not a job (it trained nothing). The median, because a
-    job's recorded wall time also counts any time its process was stopped or shared its core."""
+    split (see :func:`jobs`). The median, because a job's recorded wall time also counts any time
+    its process was stopped or shared its core."""
     cells: dict[tuple[str, str], list[float]] = defaultdict(list)
-    for run in runs:
-        if run.seconds > 0:
-            cells[(run.agent, run.task)].append(run.seconds)
+    for run in jobs(runs):
+        cells[(run.agent, run.task)].append(run.seconds)
     return {key: (len(values), float(np.median(values))) for key, values in sorted(cells.items())}
