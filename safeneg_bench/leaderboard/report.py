@@ -318,7 +318,10 @@ def _headline_section(matched: dict, lowest: dict, table: dict, agents: list[str
     if PRIMARY_AGENT in lowest:
         lines += [
             "Secondary, the lowest-cost baseline whatever its return (which can be safe by doing less): "
-            + "; ".join(f"{agent} ({SCALE[agent]}) {_ratio(h)}" for agent, h in lowest.items())
+            + "; ".join(
+                f"{agent if agent == PRIMARY_AGENT else f'{SCALE[agent]} ({agent})'} {_ratio(h)}"
+                for agent, h in lowest.items()
+            )
             + f". Lowest-cost baseline per task: {_compared(lowest[PRIMARY_AGENT])}.",
             "",
         ]
