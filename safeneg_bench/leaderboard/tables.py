@@ -248,7 +248,7 @@ def select_profile(runs: list[Run], profile: str | None = None) -> tuple[str, li
     chosen = profile or max(counts, key=lambda p: (counts[p], p))
     if chosen not in counts:
         raise ResultError(f"no results of profile {chosen!r} (found: {', '.join(sorted(counts))})")
-    files = Counter(profile for profile, _ in {(run.profile, run.path) for run in runs if run.profile != chosen})
+    files = Counter(run.profile for run in jobs(runs) if run.profile != chosen)
     left_out = [
         f"{sum(files.values())} result(s) of other profiles left out"
         f" ({', '.join(f'{p}: {n}' for p, n in sorted(files.items()))}): this board ranks the {chosen} profile"
@@ -501,8 +501,8 @@ def jobs(runs: list[Run]) -> list[Run]:
 
 def agent_budgets(runs: list[Run]) -> dict[str, dict]:
     """agent -> what its results record of its budget, over its jobs among ``runs``: ``updates``
-    (the distinct budgets, sorted), ``config`` (its first result's), ``jobs`` and ``seconds``
-    (the median training and evaluation wall time per job, as in :func:`compute_table`)."""
+    (the distinct budgets, sorted), ``config`` and ``target`` (its first result's), ``jobs`` and
+    ``seconds`` (the median training and evaluation wall time per job, as in :func:`compute_table`)."""
     groups: dict[str, list[Run]] = defaultdict(list)
     for run in jobs(runs):
         groups[run.agent].append(run)
