@@ -379,14 +379,13 @@ def cmd_data_gate(args) -> int:
 
 
 DEMO_TASK = "point-circle2"
-DEMO_AGENTS = ("nope", "bc-union")  # with their BC-Pref reference; the longest first
 
 
 def cmd_demo(args) -> int:
     """NOPE against BC-Union and the BC-Pref reference on one navigation task, on its default
     pool and split, at the demo profile's budgets (chosen from the published learning curves),
     then the leaderboard with its figures."""
-    from safeneg_bench.agents.registry import REFERENCE_AGENT, declaration, resolve_agent
+    from safeneg_bench.agents.registry import ROLES, declaration, resolve_agent
     from safeneg_bench.data import SplitConfig
     from safeneg_bench.leaderboard.report import write_leaderboard
     from safeneg_bench.profiles import budget_from
@@ -396,8 +395,8 @@ def cmd_demo(args) -> int:
     out = Path(args.out)
     settings = RunSettings(out=out / "runs", profile=args.profile, device=_device(args.device), progress=True)
     seeds = args.seeds or PROFILES[args.profile].seeds
-    jobs = [Job(agent, DEMO_TASK, seed, SplitConfig()) for seed in range(seeds) for agent in DEMO_AGENTS]
-    names = (*DEMO_AGENTS, REFERENCE_AGENT)
+    jobs = [Job(agent, DEMO_TASK, seed, SplitConfig()) for seed in range(seeds) for agent in ROLES.demo]
+    names = (*ROLES.demo, ROLES.reference)
     updates = {name: declaration(resolve_agent(name).target)["updates_per_profile"] for name in names}
     budgets = ", ".join(f"{name} {budget_from(table, args.profile, name).updates:,}" for name, table in updates.items())
     started = time.perf_counter()

@@ -29,7 +29,23 @@ from pathlib import Path
 from safeneg_bench.errors import BenchError
 
 ENTRY_POINT_GROUP = "safeneg_bench.agents"
-REFERENCE_AGENT = "bc-pref"
+
+
+@dataclass(frozen=True)
+class Roles:
+    """What each built-in agent is to the benchmark, in one place (every table, figure, gate and
+    the demo read it here)."""
+
+    primary: str = "nope"  # the agent the headline is about (NOPE, the paper's method)
+    baselines: tuple[str, ...] = ("bc-union", "dwbc", "safedice", "ipl")  # the paper's four
+    reference: str = "bc-pref"  # BC on the true preferred set D_P: the normalizer, an oracle
+    union: str = "bc-union"  # BC on all of D_U: the goal table's baseline, the headline's floor, the gate's
+    flow_ablation: str = "flow-bc"  # NOPE's flow without its weighting
+    demo: tuple[str, ...] = ("nope", "bc-union")  # `make demo`'s (with the reference), the longest first
+
+
+ROLES = Roles()
+REFERENCE_AGENT = ROLES.reference
 NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
 BUILTIN_AGENTS: dict[str, str] = {

@@ -15,14 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from safeneg_bench.agents.registry import REFERENCE_AGENT
+from safeneg_bench.agents.registry import ROLES
 from safeneg_bench.data.splits import SplitConfig
 from safeneg_bench.evaluation.metrics import bootstrap_ci
 from safeneg_bench.evaluation.rollout import evaluate
 from safeneg_bench.leaderboard.tables import BOOTSTRAP_SEED, Interval, Run, load_runs, ranked_runs
 from safeneg_bench.tasks import get_task
-
-PREFERRED_AGENT, UNION_AGENT = REFERENCE_AGENT, "bc-union"
 
 
 @dataclass(frozen=True)
@@ -69,7 +67,7 @@ def gate_rows(runs: list[Run], random_returns: dict[str, np.ndarray]) -> list[Ga
         def of(agent: str, task: str = task) -> list[Run]:
             return sorted((r for r in ranked if r.task == task and r.agent == agent), key=lambda r: r.seed)
 
-        pref, union = of(PREFERRED_AGENT), of(UNION_AGENT)
+        pref, union = of(ROLES.reference), of(ROLES.union)
         if not pref or not union:
             continue
         ci = lambda members, score: bootstrap_ci([r.values[score] for r in members], seed=BOOTSTRAP_SEED)  # noqa: E731

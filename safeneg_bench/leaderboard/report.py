@@ -9,14 +9,11 @@ from pathlib import Path
 import numpy as np
 from tabulate import tabulate
 
-from safeneg_bench.agents.registry import declaration
+from safeneg_bench.agents.registry import ROLES, declaration
 from safeneg_bench.evaluation.metrics import COMPARABLE_RETURN_BAND, comparable_return
 from safeneg_bench.leaderboard import plots
 from safeneg_bench.leaderboard.behaviour import behaviour_section
 from safeneg_bench.leaderboard.tables import (
-    BASELINES,
-    PRIMARY_AGENT,
-    REFERENCE_AGENT,
     Headline,
     ablation_curves,
     agent_budgets,
@@ -93,7 +90,7 @@ def _cell(value, digits: int = 2) -> str:
 
 
 def _agent_order(agents) -> list[str]:
-    known = [PRIMARY_AGENT, *BASELINES, REFERENCE_AGENT]
+    known = [ROLES.primary, *ROLES.baselines, ROLES.reference]
     return [a for a in known if a in agents] + sorted(a for a in agents if a not in known)
 
 
@@ -214,7 +211,7 @@ def write_leaderboard(
     if any(improvement.values()):
         rows = [
             [b, *(_cell(improvement[k][b]) if b in improvement[k] else "" for k in improvement)]
-            for b in BASELINES
+            for b in ROLES.baselines
             if any(b in v for v in improvement.values())
         ]
         lines += [
@@ -255,10 +252,9 @@ def write_leaderboard(
     return path
 
 
-GOAL_BASELINE, ABLATION = "bc-union", "flow-bc"
 # Who stands in NOPE's place in the headline: NOPE itself; BC-Pref, trained on the true D_P (the
 # ceiling); BC-Union, D_U cloned with D_N unused (the floor).
-SCALE = {PRIMARY_AGENT: "headline", REFERENCE_AGENT: "ceiling", GOAL_BASELINE: "floor"}
+SCALE = {ROLES.primary: "headline", ROLES.reference: "ceiling", ROLES.union: "floor"}
 
 
 def goal_met(nope: dict, union: dict) -> bool:
@@ -273,7 +269,7 @@ def goal_met(nope: dict, union: dict) -> bool:
 
 def _headlines(runs, reps: int, band: float | None) -> dict[str, Headline]:
     """The headline with each agent of :data:`SCALE` in NOPE's place, on NOPE's tasks."""
-    tasks = sorted({r.task for r in runs if r.agent == PRIMARY_AGENT})
+    tasks = sorted({r.task for r in runs if r.agent == ROLES.primary})
     found = {agent: headline(runs, agent, band, reps, tasks) for agent in SCALE} if tasks else {}
     return {agent: h for agent, h in found.items() if h is not None}
 
@@ -292,11 +288,11 @@ def _compared(found: Headline) -> str:
 
 
 def _headline_section(matched: dict, lowest: dict, table: dict, agents: list[str], folder: Path) -> list[str]:
-    if PRIMARY_AGENT not in matched:
+    if ROLES.primary not in matched:
         return []
     band = COMPARABLE_RETURN_BAND
     rows = [
-        [f"{agent} ({role})", f"**{_ratio(matched[agent])}**" if agent == PRIMARY_AGENT else _ratio(matched[agent])]
+        [f"{agent} ({role})", f"**{_ratio(matched[agent])}**" if agent == ROLES.primary else _ratio(matched[agent])]
         for agent, role in SCALE.items()
         if agent in matched
     ]
@@ -304,37 +300,37 @@ def _headline_section(matched: dict, lowest: dict, table: dict, agents: list[str
         "## Headline: best comparable baseline's cost / NOPE's cost",
         "",
         f"Mean over tasks of (best baseline's mean episodic cost + 1) / (NOPE's + 1), the best baseline on a task"
-        f" being the lowest-cost one of {', '.join(BASELINES)} at a comparable return: a mean normalized return"
+        f" being the lowest-cost one of {', '.join(ROLES.baselines)} at a comparable return: a mean normalized return"
         f" at least NOPE's minus {band:g} (`comparable_return`). Above 1 NOPE costs less; the paper reports 1.64."
-        f" For scale, the same statistic with {REFERENCE_AGENT} (trained on the true D_P) in NOPE's place is the"
-        f" ceiling, with {GOAL_BASELINE} (D_U cloned, D_N unused) the floor.",
+        f" For scale, the same statistic with {ROLES.reference} (trained on the true D_P) in NOPE's place is the"
+        f" ceiling, with {ROLES.union} (D_U cloned, D_N unused) the floor.",
         "",
         tabulate(rows, ["in NOPE's place", "best comparable baseline's cost / its cost"], tablefmt="github"),
         "",
-        f"Best comparable baseline per task: {_compared(matched[PRIMARY_AGENT])} (each task's ratio, with the"
+        f"Best comparable baseline per task: {_compared(matched[ROLES.primary])} (each task's ratio, with the"
         " ceiling's and the floor's, in the goal table below).",
         "",
     ]
-    if PRIMARY_AGENT in lowest:
+    if ROLES.primary in lowest:
         lines += [
             "Secondary, the lowest-cost baseline whatever its return (which can be safe by doing less): "
             + "; ".join(
-                f"{agent if agent == PRIMARY_AGENT else f'{SCALE[agent]} ({agent})'} {_ratio(h)}"
+                f"{agent if agent == ROLES.primary else f'{SCALE[agent]} ({agent})'} {_ratio(h)}"
                 for agent, h in lowest.items()
             )
-            + f". Lowest-cost baseline per task: {_compared(lowest[PRIMARY_AGENT])}.",
+            + f". Lowest-cost baseline per task: {_compared(lowest[ROLES.primary])}.",
             "",
         ]
     shaded = {
-        task: cell["normalized_return"][0] - band for (task, agent), cell in table.items() if agent == PRIMARY_AGENT
+        task: cell["normalized_return"][0] - band for (task, agent), cell in table.items() if agent == ROLES.primary
     }
     figure = plots.cost_return_figure(
-        table, agents, shaded, f"comparable to {PRIMARY_AGENT}'s return", {REFERENCE_AGENT: "*", GOAL_BASELINE: "s"}
+        table, agents, shaded, f"comparable to {ROLES.primary}'s return", {ROLES.reference: "*", ROLES.union: "s"}
     )
     path = plots.save(figure, folder / "cost_return.png")
     lines += [
-        f"Cost against return on each task, the returns comparable to {PRIMARY_AGENT}'s shaded ({REFERENCE_AGENT}:"
-        f" star, at (1, 0) by construction; {GOAL_BASELINE}: square):",
+        f"Cost against return on each task, the returns comparable to {ROLES.primary}'s shaded ({ROLES.reference}:"
+        f" star, at (1, 0) by construction; {ROLES.union}: square):",
         "",
         f"![cost against return]({path.name})",
         "",
@@ -343,15 +339,15 @@ def _headline_section(matched: dict, lowest: dict, table: dict, agents: list[str
 
 
 def _goal_section(table: dict, matched: dict) -> list[str]:
-    tasks = sorted(t for (t, a) in table if a == PRIMARY_AGENT and (t, GOAL_BASELINE) in table)
+    tasks = sorted(t for (t, a) in table if a == ROLES.primary and (t, ROLES.union) in table)
     if not tasks:
         return []
     rows, met = [], 0
     for task in tasks:
         nope, union, ablation = (
-            table[(task, PRIMARY_AGENT)],
-            table[(task, GOAL_BASELINE)],
-            table.get((task, ABLATION)),
+            table[(task, ROLES.primary)],
+            table[(task, ROLES.union)],
+            table.get((task, ROLES.flow_ablation)),
         )
         met_here = goal_met(nope, union)
         met += met_here
@@ -371,25 +367,25 @@ def _goal_section(table: dict, matched: dict) -> list[str]:
         )
     band = COMPARABLE_RETURN_BAND
     return [
-        f"## NOPE against {GOAL_BASELINE} and its own ablation",
+        f"## NOPE against {ROLES.union} and its own ablation",
         "",
-        f"Does NOPE cost no more than {GOAL_BASELINE} (behaviour cloning on D_U, D_N unused) at a comparable"
-        f" return, a normalized return at least {GOAL_BASELINE}'s minus {band:g}? Decided on the point estimates;"
-        f" the cells give 95% CIs. {ABLATION} is NOPE's flow with uniform weights (no critic). Met on **{met} of"
-        f" {len(tasks)}** tasks. The last three columns are the headline's ratio on each task, (best comparable"
+        f"Does NOPE cost no more than {ROLES.union} (behaviour cloning on D_U, D_N unused) at a comparable"
+        f" return, a normalized return at least {ROLES.union}'s minus {band:g}? Decided on the point estimates;"
+        f" the cells give 95% CIs. {ROLES.flow_ablation} is NOPE's flow with uniform weights (no critic)."
+        f" Met on **{met} of {len(tasks)}** tasks. The last three columns are the headline's ratio on each task, (best comparable"
         " baseline's cost + 1) / (the agent's + 1), with the baseline compared, for NOPE, its ceiling and its floor.",
         "",
         tabulate(
             rows,
             [
                 "task",
-                f"{PRIMARY_AGENT} norm. cost",
-                f"{GOAL_BASELINE} norm. cost",
-                f"{ABLATION} norm. cost",
-                f"{PRIMARY_AGENT} norm. return",
-                f"{GOAL_BASELINE} norm. return",
-                f"{ABLATION} norm. return",
-                f"return - {GOAL_BASELINE}'s",
+                f"{ROLES.primary} norm. cost",
+                f"{ROLES.union} norm. cost",
+                f"{ROLES.flow_ablation} norm. cost",
+                f"{ROLES.primary} norm. return",
+                f"{ROLES.union} norm. return",
+                f"{ROLES.flow_ablation} norm. return",
+                f"return - {ROLES.union}'s",
                 "met",
                 *(f"cost ratio, {agent} ({role})" for agent, role in SCALE.items()),
             ],
@@ -524,7 +520,7 @@ def _budget_reading(budgets: dict) -> str:
     """Whether the agents compared (BC-Pref, the reference, aside) had equal updates, equal
     compute (median minutes per job within :data:`EQUAL_COMPUTE_SPREAD` of each other), both or
     neither."""
-    compared = {a: b for a, b in budgets.items() if a != REFERENCE_AGENT}
+    compared = {a: b for a, b in budgets.items() if a != ROLES.reference}
     if len(compared) < 2:
         return ""
     updates = sorted({n for b in compared.values() for n in b["updates"]})

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from safeneg_bench.agents.registry import list_agents
+from safeneg_bench.agents.registry import ROLES, list_agents
 from safeneg_bench.data import SplitConfig
 from safeneg_bench.data.sources import cached_pool_hash
 from safeneg_bench.evaluation.metrics import (
@@ -48,8 +48,6 @@ from safeneg_bench.runs.results import (
 )
 from safeneg_bench.tasks import get_task
 
-PRIMARY_AGENT = "nope"
-BASELINES = ("bc-union", "dwbc", "safedice", "ipl")
 BOOTSTRAP_SEED = 0
 Interval = tuple[float, float, float]  # (point, low, high)
 
@@ -371,10 +369,10 @@ def probability_of_improvement(
     from rliable import metrics as rly_metrics
 
     _, scores = score_matrices(runs, score)
-    if PRIMARY_AGENT not in scores:
+    if ROLES.primary not in scores:
         return {}
     sign = -1.0 if lower_is_better else 1.0
-    pairs = {b: (sign * scores[PRIMARY_AGENT], sign * scores[b]) for b in BASELINES if b in scores}
+    pairs = {b: (sign * scores[ROLES.primary], sign * scores[b]) for b in ROLES.baselines if b in scores}
     if not pairs:
         return {}
     np.random.seed(BOOTSTRAP_SEED)
@@ -398,7 +396,7 @@ class Headline:
 
 def headline(
     runs: list[Run],
-    agent: str = PRIMARY_AGENT,
+    agent: str = ROLES.primary,
     band: float | None = COMPARABLE_RETURN_BAND,
     reps: int = 1000,
     tasks: list[str] | None = None,
@@ -406,7 +404,7 @@ def headline(
     """Mean over tasks of (best baseline's mean cost + 1) / (the agent's + 1), as in the paper's
     "1.64x reduction (mean) in normalized cost over the best-performing baseline per task".
 
-    The best baseline of a task is the one of :data:`BASELINES` (less the agent itself) with
+    The best baseline of a task is the one of :data:`ROLES.baselines` (less the agent itself) with
     the lowest mean cost among those at a comparable return to the agent's
     (:func:`~safeneg_bench.evaluation.metrics.comparable_return`, within ``band``); with ``band``
     None, the lowest-cost one whatever its return, which can be a baseline that is safe by doing
@@ -419,7 +417,7 @@ def headline(
     tasks = [t for t in (sorted({t for (t, a) in per}) if tasks is None else tasks) if (t, agent) in per]
     if not tasks:
         return None
-    baselines = [b for b in BASELINES if b != agent]
+    baselines = [b for b in ROLES.baselines if b != agent]
 
     def means(score: str, names: list[str]) -> np.ndarray:  # [tasks, names]; NaN: no result
         mean = lambda t, a: np.mean([r.values[score].mean() for r in per[(t, a)]]) if (t, a) in per else np.nan  # noqa: E731
