@@ -13,7 +13,7 @@ from conftest import TINY_DATA, TINY_SPLIT
 
 from helpers import MISBEHAVING, TINY, alive, descendants
 from safeneg_bench.data import SplitConfig
-from safeneg_bench.data.sources import ContrastSource, record_episodes
+from safeneg_bench.data.sources import ContrastSource, DataConfig, record_episodes
 from safeneg_bench.errors import InputError
 from safeneg_bench.evaluation.rollout import evaluate
 from safeneg_bench.runs import sweep as sweep_module
