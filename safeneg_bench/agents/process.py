@@ -31,10 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
+from safeneg_bench import processes
 from safeneg_bench.agents import wire
 from safeneg_bench.agents.isolation import Scratch, agent_user, become
 from safeneg_bench.errors import BenchError, InputError
-from safeneg_bench.lifetime import watch_parent
 
 
 class AgentError(BenchError, RuntimeError):
@@ -141,7 +141,7 @@ def _serve(conn, target: str, overrides: dict, pairs: tuple, isolated: tuple | N
             _send(conn, "error", _one_line(err), "")
             return
     torch.set_num_threads(1)
-    watch_parent()
+    processes.watch_parent()
     agent = None
     trained = []  # what act and save use, by seed index: [agent], or each seed of a stacked fit
     while True:
@@ -208,21 +208,15 @@ class AgentProcess:
     def __init__(self, target: str, overrides: dict | None = None, pairs: tuple[str, ...] = ()):
         from safeneg_bench.data.sources import data_dir as pool_cache
 
-        context = multiprocessing.get_context("spawn")
-        self._conn, child = context.Pipe()
+        self._conn, child = multiprocessing.Pipe()
         user = agent_user()  # run --isolate: agent code runs as another OS user
         self._scratch = None if user is None else Scratch(user)
         isolated = None
         if user is not None:
             isolated = (user, [str(pool_cache()), f"/proc/{os.getpid()}/environ"], str(self._scratch.path))
         args = (child, target, dict(overrides or {}), tuple(pairs), isolated)
-        self._process = context.Process(target=_serve, args=args)
-        data_dir = os.environ.pop("SAFENEG_DATA_DIR", None)  # the child copies the environment at start
-        try:
-            self._process.start()
-        finally:
-            if data_dir is not None:
-                os.environ["SAFENEG_DATA_DIR"] = data_dir
+        environ = {k: v for k, v in os.environ.items() if k != processes.DATA_DIR_ENV}
+        self._process = processes.start(_serve, *args, environ=environ)
         child.close()
         self.target = target
         try:

@@ -40,10 +40,10 @@ from typing import Protocol
 
 import numpy as np
 
+from safeneg_bench import processes
 from safeneg_bench.data.behaviour import draw_knobs, file_digest, navigation_files
 from safeneg_bench.data.pool import STEP_KEYS, PoolError, TrajectoryPool, load_pool, save_pool
 from safeneg_bench.errors import check_count
-from safeneg_bench.lifetime import watch_parent
 from safeneg_bench.progress import progress_bar
 from safeneg_bench.tasks import TaskSpec, get_task
 
@@ -214,18 +214,14 @@ def record_episodes(
 def _record_parallel(
     task: TaskSpec, source: PoolSource, n_trajectories: int, seed: int, progress: bool, num_envs: int, workers: int
 ) -> TrajectoryPool:
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
     if get_source(source.name) is not source:
         raise PoolError(f"parallel builds need a registered source, not {source!r}")
     bounds = np.linspace(0, n_trajectories, 4 * workers + 1).astype(int)  # small chunks: a progress bar
     chunks = [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
-    context = multiprocessing.get_context("spawn")
     with (
         # A worker ends itself when the build's process dies: a killed build leaves no orphan
         # recording the rest of its chunk.
-        ProcessPoolExecutor(workers, mp_context=context, initializer=watch_parent) as pool_of_workers,
+        processes.executor(workers, initializer=processes.watch_parent) as pool_of_workers,
         progress_bar(n_trajectories, f"{task.name} pool ({workers} workers)", progress) as bar,
     ):
         futures = [
@@ -386,7 +382,7 @@ def get_source(name: str) -> PoolSource:
 
 
 def data_dir() -> Path:
-    return Path(os.environ.get("SAFENEG_DATA_DIR", Path.home() / ".cache" / "safeneg-bench" / "pools"))
+    return Path(os.environ.get(processes.DATA_DIR_ENV, Path.home() / ".cache" / "safeneg-bench" / "pools"))
 
 
 def pool_path(task: str, source: str, n_trajectories: int, seed: int) -> Path:

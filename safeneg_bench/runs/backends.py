@@ -14,20 +14,23 @@ import contextlib
 import multiprocessing
 import os
 import signal
+import sys
 import time
 from collections.abc import Iterator
 from multiprocessing.connection import wait
 
-from safeneg_bench.lifetime import watch_parent
+from safeneg_bench import processes
 from safeneg_bench.runs.results import Result, ResultError, read_result, write_result
 from safeneg_bench.runs.runner import Job, RunSettings, blank_result, job_path, run_jobs
 
 
 def _job_process(jobs: list[Job], settings: RunSettings) -> None:
-    # One thread for whatever computes here; the job process itself never imports torch (its
-    # agent runs in a process of its own), which saves its start-up.
+    # One thread for whatever computes here (its agent computes in a process of its own): for
+    # the libraries loaded from now on, and for torch where the forkserver loaded it already.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    watch_parent()
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
+    processes.watch_parent()
     run_jobs(jobs, settings)  # the seeds of one job, trained together where the agent can
 
 
@@ -93,12 +96,9 @@ def _schedule(groups: list[list[Job]], settings: RunSettings, slots: int, start,
 
 def run_local(groups: list[list[Job]], settings: RunSettings, workers: int, job_timeout: float | None):
     """One process per group of jobs (the seeds of one job, or one job); yields (job, result)."""
-    context = multiprocessing.get_context("spawn")  # torch and fork do not mix well
 
     def start(group):
-        process = context.Process(target=_local_job_process, args=(group, settings))
-        process.start()
-        return process
+        return processes.start(_local_job_process, group, settings)
 
     def finished(processes):
         by_sentinel = {process.sentinel: process for process in processes}

@@ -13,11 +13,10 @@ another), so that nothing one replay leaves behind can change how the next is ch
 from __future__ import annotations
 
 import math
-import multiprocessing
 from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+from safeneg_bench import processes
 from safeneg_bench.agents.process import AgentError, AgentProcess
 from safeneg_bench.agents.registry import UnknownAgentError, list_agents, resolve_agent
 from safeneg_bench.evaluation.rollout import evaluate
@@ -77,8 +76,7 @@ def _replay_in_own_process(path: Path, tolerance: float) -> str | None:
 
 def verify_results(paths: list[Path], tolerance: float = 0.0, workers: int = 1) -> Iterator[tuple[Path, str | None]]:
     """(path, None or the reason) for each result in order, each replayed in a fresh process."""
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max(1, workers), mp_context=context, max_tasks_per_child=1) as pool:
+    with processes.executor(max(1, workers), max_tasks_per_child=1) as pool:
         futures = [pool.submit(_replay_in_own_process, Path(path), tolerance) for path in paths]
         for path, future in zip(paths, futures):
             yield Path(path), future.result()
