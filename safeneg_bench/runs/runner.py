@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from safeneg_bench.agents.process import AgentError, AgentProcess
-from safeneg_bench.agents.registry import REFERENCE_AGENT, resolve_agent
+from safeneg_bench.agents.registry import REFERENCE_AGENT, AgentEntry, resolve_agent
 from safeneg_bench.data import SplitConfig, for_agent, make_split
 from safeneg_bench.data.sources import DataConfig
 from safeneg_bench.data.views import for_reference
@@ -47,9 +47,16 @@ class Job:
     seed: int
     split: SplitConfig = field(default_factory=SplitConfig)
     overrides: tuple[tuple[str, object], ...] = ()  # config fields set with --set, sorted by name
+    # The agent resolved (registry.resolve_agent), carried from where the job is planned to its
+    # process: resolving an agent given by path starts its code in a process of its own.
+    entry: AgentEntry | None = field(default=None, compare=False, repr=False)
 
     def reference(self) -> Job:
         return Job(REFERENCE_AGENT, self.task, self.seed, self.split)
+
+    def resolved(self) -> Job:
+        """This job with its agent resolved."""
+        return self if self.entry is not None else dataclasses.replace(self, entry=resolve_agent(self.agent))
 
 
 @dataclass(frozen=True)
@@ -73,7 +80,7 @@ class RunSettings:
 
 def blank_result(job: Job, settings: RunSettings, **values) -> Result:
     """A job's result before anything is trained: who, on which task, split, profile and seed."""
-    entry = resolve_agent(job.agent)
+    entry = job.resolved().entry
     who = {"agent": entry.name, "agent_target": entry.target, "overrides": dict(job.overrides)}
     values = {"status": "ok", "dataset": None, **who, **values}
     return Result(task=job.task, seed=job.seed, profile=settings.profile, split=job.split, **values)
@@ -167,7 +174,7 @@ def _train_and_evaluate(jobs: list[Job], results: list[Result], settings: RunSet
     pool = settings.data.pool(task.name, settings.progress)
     splits = [make_split(pool, job.split, job.seed) for job in jobs]  # each seed draws its own split
     view = for_reference if first.agent == REFERENCE_AGENT else for_agent
-    with AgentProcess(resolve_agent(first.agent).target, results[0].overrides) as agent:
+    with AgentProcess(first.resolved().entry.target, results[0].overrides) as agent:
         info = agent.info
         stacked = bool(info.get("fit_seeds"))
         if len(jobs) > 1 and not stacked:

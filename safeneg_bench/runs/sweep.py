@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from safeneg_bench.agents.process import AgentError, describe_agent
-from safeneg_bench.agents.registry import REFERENCE_AGENT, resolve_agent
+from safeneg_bench.agents.registry import REFERENCE_AGENT
 from safeneg_bench.errors import BenchError, InputError
 from safeneg_bench.runs.backends import run_local, run_ray
 from safeneg_bench.runs.results import read_result
@@ -52,16 +52,17 @@ class Outcome:
 
 
 def plan(jobs: list[Job], settings: RunSettings) -> list[Job]:
-    """The jobs and their references, one job per result path, references first."""
+    """The jobs and their references, resolved, one job per result path, references first."""
     by_path: dict[Path, Job] = {}
     for job in [j.reference() for j in jobs] + list(jobs):
+        job = job.resolved()
         by_path.setdefault(job_path(job, settings), job)
     return sorted(by_path.values(), key=lambda j: j.agent != REFERENCE_AGENT)  # stable
 
 
-def _trains_seed_stacks(agent: str) -> bool:
+def _trains_seed_stacks(job: Job) -> bool:
     try:
-        return bool(describe_agent(resolve_agent(agent).target).get("fit_seeds"))
+        return bool(describe_agent(job.resolved().entry.target).get("fit_seeds"))
     except (AgentError, BenchError):  # the job fails when it runs, with the reason
         return False
 
@@ -71,7 +72,7 @@ def stacks(jobs: list[Job]) -> list[list[Job]]:
     trains seed stacks (same job but for the seed), else one job each."""
     groups: dict[Job, list[Job]] = {}
     for job in jobs:
-        groups.setdefault(dataclasses.replace(job, seed=0) if _trains_seed_stacks(job.agent) else job, []).append(job)
+        groups.setdefault(dataclasses.replace(job, seed=0) if _trains_seed_stacks(job) else job, []).append(job)
     return list(groups.values())
 
 
