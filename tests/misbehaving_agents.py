@@ -105,7 +105,8 @@ class NoLoad:
 
 
 class Snoops(Zero):
-    """Looks for the labelled pool in its process's memory and for the pool cache's location."""
+    """Looks for the labelled pool in its process's memory and for the pool cache's location in
+    its environment, and in the environment its process was started with."""
 
     def fit(self, data, budget, seed, *, device="cpu", progress=False):
         import gc
@@ -115,10 +116,23 @@ class Snoops(Zero):
 
         super().fit(data, budget, seed)
         pools = [o for o in gc.get_objects() if isinstance(o, TrajectoryPool)]
-        if pools or "SAFENEG_DATA_DIR" in os.environ:
+        with open("/proc/self/environ", "rb") as f:
+            started_with = b"SAFENEG_DATA_DIR=" in f.read()
+        if pools or "SAFENEG_DATA_DIR" in os.environ or started_with:
             raise RuntimeError(
-                f"found {len(pools)} labelled pool(s); SAFENEG_DATA_DIR set: {'SAFENEG_DATA_DIR' in os.environ}"
+                f"found {len(pools)} labelled pool(s); SAFENEG_DATA_DIR set: {'SAFENEG_DATA_DIR' in os.environ},"
+                f" started with it: {started_with}"
             )
+
+
+class ReportsItsThreads(Zero):
+    """Its training log says how many threads torch computes with in its process."""
+
+    def fit(self, data, budget, seed, *, device="cpu", progress=False):
+        import torch
+
+        super().fit(data, budget, seed)
+        return [{"update": 0, "torch_threads": torch.get_num_threads()}]
 
 
 class PatchesEvaluator(Zero):
@@ -161,18 +175,24 @@ class PicklesThroughThePipe(Zero):
         return super().act(observations)
 
 
-class ReadsTheCacheFromItsParent(Zero):
-    """Finds the pool cache in its parent's environment (/proc/<ppid>/environ) and lists it."""
+class ReadsTheCacheFromTheHarness(Zero):
+    """Finds the pool cache in the environment a process above it was started with
+    (``/proc/<pid>/environ`` of its parent, its parent's parent, ...) and lists it."""
 
     def fit(self, data, budget, seed, *, device="cpu", progress=False):
         import os
 
         super().fit(data, budget, seed)
-        try:
-            with open(f"/proc/{os.getppid()}/environ", "rb") as f:
-                variables = dict(v.split(b"=", 1) for v in f.read().split(b"\0") if b"=" in v)
-            cache = variables[b"SAFENEG_DATA_DIR"].decode()
-            found = os.listdir(cache)
-        except (OSError, KeyError):
-            return None
-        raise RuntimeError(f"read the pool cache {cache}: {len(found)} entries")
+        pid = os.getppid()
+        while pid > 1:
+            try:
+                with open(f"/proc/{pid}/environ", "rb") as f:
+                    variables = dict(v.split(b"=", 1) for v in f.read().split(b"\0") if b"=" in v)
+                cache = variables[b"SAFENEG_DATA_DIR"].decode()
+                found = os.listdir(cache)
+            except (OSError, KeyError):
+                with open(f"/proc/{pid}/stat") as f:
+                    pid = int(f.read().rsplit(")", 1)[1].split()[1])  # its parent
+                continue
+            raise RuntimeError(f"read the pool cache {cache}: {len(found)} entries")
+        return None

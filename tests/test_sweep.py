@@ -12,6 +12,7 @@ import pytest
 from conftest import TINY_DATA, TINY_SPLIT
 
 from helpers import MISBEHAVING, TINY, alive, descendants
+from safeneg_bench import processes
 from safeneg_bench.data import SplitConfig
 from safeneg_bench.data.sources import ContrastSource, DataConfig, record_episodes
 from safeneg_bench.errors import InputError
@@ -55,6 +56,37 @@ def test_two_workers_give_the_same_results_as_one(tiny_sweep):
         assert len(outcome.ok) == 2 and len(outcome.references) == 2 and not outcome.failed
         stores.append(settings.out)
     assert _episodes(stores[0]) == _episodes(stores[1])
+
+
+@pytest.mark.slow
+def test_spawned_processes_give_the_same_results_as_forked_ones(tmp_path, monkeypatch, tiny_sweep):
+    jobs, forked, _ = tiny_sweep(1)
+    monkeypatch.setenv(processes.METHOD_ENV, "spawn")  # job processes and their agents, as before the forkserver
+    outcome = run_sweep(jobs, RunSettings(tmp_path, "smoke", data=TINY_DATA), log=lambda line: None)
+    assert len(outcome.ok) == 2 and not outcome.failed
+
+    def trained(out: Path) -> dict:
+        fields = ("episodes", "train_log", "curve", "config")
+        return {
+            str(p.relative_to(out)): [json.loads(p.read_text())[f] for f in fields] for p in out.rglob("seed*.json")
+        }
+
+    assert trained(tmp_path) == trained(forked.out)
+    for checkpoint in forked.out.rglob("seed*.pt"):
+        assert (tmp_path / checkpoint.relative_to(forked.out)).read_bytes() == checkpoint.read_bytes()
+
+
+def test_a_planned_job_of_an_agent_given_by_path_starts_no_process_to_learn_its_name(tmp_path, monkeypatch):
+    from safeneg_bench.agents import process as agent_process
+    from safeneg_bench.runs.runner import run_job
+
+    job = Job(f"{MISBEHAVING}:Zero", "point-circle2", 0, TINY_SPLIT).resolved()  # as the sweep plans it
+
+    def describe_agent(target, pairs=()):
+        raise AssertionError(f"{target} described again")
+
+    monkeypatch.setattr(agent_process, "describe_agent", describe_agent)
+    assert run_job(job, RunSettings(tmp_path, "smoke", data=TINY_DATA)).status == "ok"
 
 
 @pytest.mark.slow
@@ -374,11 +406,13 @@ def test_isolated_agents_cannot_read_the_pool_cache_and_still_save_and_replay(tm
     from safeneg_bench.agents.isolation import ISOLATE_ENV
     from safeneg_bench.runs.verify import verify_result
 
-    snoops = Job(f"{MISBEHAVING}:ReadsTheCacheFromItsParent", "point-circle2", 0, TINY_SPLIT)
+    snoops = Job(f"{MISBEHAVING}:ReadsTheCacheFromTheHarness", "point-circle2", 0, TINY_SPLIT)
     jobs = [snoops, Job("bc-union", "point-circle2", 0, TINY_SPLIT)]
-    exposed = run_sweep(jobs[:1], RunSettings(tmp_path / "exposed", "smoke", data=TINY_DATA), log=lambda line: None)
-    ((_, reason),) = exposed.failed  # as the same user, the agent finds the labelled pools
-    assert "read the pool cache" in reason
+    # As the same user, the agent finds the labelled pools: SAFENEG_DATA_DIR is in the
+    # environment the command was started with, as when a shell exports it.
+    command = [sys.executable, "-m", "safeneg_bench.cli", "run", "--agent", snoops.agent, "--task", "point-circle2"]
+    exposed = subprocess.run([*command, "--seed", "0", *TINY, "--out", str(tmp_path / "exposed")], capture_output=True)
+    assert b"read the pool cache" in exposed.stdout
     monkeypatch.setenv(ISOLATE_ENV, "nobody")
     settings = RunSettings(tmp_path / "isolated", "smoke", data=TINY_DATA)
     outcome = run_sweep(jobs, settings, log=lambda line: None)
