@@ -178,7 +178,7 @@ def test_a_killed_build_leaves_no_worker_running(tmp_path):
             time.sleep(0.2)
         assert len(_workers(build.pid)) == 2, "the build never started its two workers"
         time.sleep(2)  # they are recording their chunks
-        started = descendants(build.pid)  # the workers and multiprocessing's resource tracker
+        started = descendants(build.pid)  # the workers, their forkserver and multiprocessing's resource tracker
     finally:
         build.kill()  # SIGKILL: the build runs no clean-up of its own
         build.wait()
@@ -193,4 +193,7 @@ def test_a_killed_build_leaves_no_worker_running(tmp_path):
 
 
 def _workers(pid: int) -> list[int]:
-    return [p for p in descendants(pid) if b"--multiprocessing-fork" in Path(f"/proc/{p}/cmdline").read_bytes()]
+    """The processes that the forkserver under ``pid`` forked: they share its command line, and
+    it is their parent."""
+    forked = {p for p in descendants(pid) if b"multiprocessing.forkserver" in Path(f"/proc/{p}/cmdline").read_bytes()}
+    return [p for p in forked if int(Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()[1]) in forked]
