@@ -4,8 +4,12 @@
 What this stops: agent code never runs in the process that holds the labelled pool, steps the
 environments, accounts costs or writes results, so it cannot read labels from memory, patch the
 evaluator, or change another job; an agent that raises, calls ``sys.exit`` or dies gives an
-:class:`AgentError` (its job fails, the sweep goes on). The agent process starts without
-``SAFENEG_DATA_DIR`` in its environment and ends itself when the harness process dies.
+:class:`AgentError` (its job fails, the sweep goes on). The agent's process is forked from the
+harness's forkserver (:mod:`safeneg_bench.processes`), a fresh interpreter that imported torch
+and the harness but never held a pool, so it is ready in well under a second and holds nothing
+of the process that asked for it but what it is sent. It starts without ``SAFENEG_DATA_DIR`` in
+its environment (nor in the one it was exec'd with, the forkserver's), in the harness process's
+group, sets one torch thread, and ends itself when the harness process that started it dies.
 
 What the agent's process sends back is plain data in :mod:`safeneg_bench.agents.wire`'s format
 (JSON and raw numeric arrays), never a pickle, and the harness checks every reply itself
