@@ -3,8 +3,8 @@ replays, pool recorders), and how they end with the process that started them.
 
 Every one is forked from a forkserver: a Python process that imported torch, numpy, MuJoCo,
 gymnasium and the harness once (:func:`_preload`), so that a child is ready in a fraction of a
-second where a spawned one imported them again (about 3 s with torch on a loaded core). A child
-starts as a spawned one did in everything the harness relies on:
+second where a spawned one imported them again (4-7 s on the project's loaded 2-core machine). A
+child starts as a spawned one did in everything the harness relies on:
 
 - From a clean state. The forkserver is a fresh interpreter (started by exec, never a fork of the
   process that asks for it), so it never held a pool; it imports modules only, none of which
@@ -12,9 +12,9 @@ starts as a spawned one did in everything the harness relies on:
   sets its own torch threads).
 - With its creator's environment, not the forkserver's: :func:`start` sends the environment along
   (an agent's lacks ``SAFENEG_DATA_DIR``) and the child takes it on before anything else. The
-  forkserver and spawned processes are started without ``SAFENEG_DATA_DIR``, so not even the
-  environment a child was exec'd with (``/proc/<pid>/environ``, the forkserver's) names the pool
-  cache.
+  forkserver is started without ``SAFENEG_DATA_DIR`` (as is a process :func:`start` spawns), so
+  not even the environment a child was exec'd with (``/proc/<pid>/environ``, the forkserver's)
+  names the pool cache.
 - In its creator's process group, as a spawned child is: a job's agent dies with its job's group,
   and Ctrl-C reaches what it reached.
 - Ending when its creator dies (:func:`watch_parent`), although its OS parent is the forkserver.
@@ -81,16 +81,20 @@ def context() -> multiprocessing.context.BaseContext:
     return ctx
 
 
+_environ_lock = threading.Lock()  # two threads starting processes would restore each other's pop
+
+
 @contextlib.contextmanager
 def _without_data_dir():
     """``SAFENEG_DATA_DIR`` out of this process's environment for a moment: what is exec'd
     meanwhile (a spawned child, the forkserver) does not inherit it."""
-    data_dir = os.environ.pop(DATA_DIR_ENV, None)
-    try:
-        yield
-    finally:
-        if data_dir is not None:
-            os.environ[DATA_DIR_ENV] = data_dir
+    with _environ_lock:
+        data_dir = os.environ.pop(DATA_DIR_ENV, None)
+        try:
+            yield
+        finally:
+            if data_dir is not None:
+                os.environ[DATA_DIR_ENV] = data_dir
 
 
 def start(target, *args, environ: dict[str, str] | None = None) -> multiprocessing.process.BaseProcess:
