@@ -372,8 +372,9 @@ def _goal_section(table: dict, matched: dict) -> list[str]:
         f"Does NOPE cost no more than {ROLES.union} (behaviour cloning on D_U, D_N unused) at a comparable"
         f" return, a normalized return at least {ROLES.union}'s minus {band:g}? Decided on the point estimates;"
         f" the cells give 95% CIs. {ROLES.flow_ablation} is NOPE's flow with uniform weights (no critic)."
-        f" Met on **{met} of {len(tasks)}** tasks. The last three columns are the headline's ratio on each task, (best comparable"
-        " baseline's cost + 1) / (the agent's + 1), with the baseline compared, for NOPE, its ceiling and its floor.",
+        f" Met on **{met} of {len(tasks)}** tasks. The last three columns are the headline's ratio on each task,"
+        " (best comparable baseline's cost + 1) / (the agent's + 1), with the baseline compared, for NOPE, its"
+        " ceiling and its floor.",
         "",
         tabulate(
             rows,
