@@ -23,6 +23,7 @@ class Profile:
     episodes: int  # evaluation episodes of a job
     seeds: int  # seeds of a sweep when none are asked for
     curve_episodes: int  # episodes at each intermediate point of the learning curve
+    optional: bool = False  # an agent need not declare updates for it
 
 
 PROFILES: dict[str, Profile] = {
@@ -31,7 +32,7 @@ PROFILES: dict[str, Profile] = {
     "paper": Profile("paper", episodes=50, seeds=5, curve_episodes=10),
     # `make demo`'s: quick's evaluation at budgets cut to where the learning curves already answer
     # the benchmark's question on Point-Circle2; only the demo's agents declare it
-    "demo": Profile("demo", episodes=50, seeds=3, curve_episodes=10),
+    "demo": Profile("demo", episodes=50, seeds=3, curve_episodes=10, optional=True),
 }
 
 
@@ -40,6 +41,10 @@ class Budget:
     profile: str
     updates: int  # gradient updates the agent may make
     checkpoints: tuple[int, ...] = ()  # updates after which the harness evaluates (on_checkpoint)
+
+
+# The profiles every agent declares updates for (check-agent's rule).
+REQUIRED_PROFILES = tuple(name for name, profile in PROFILES.items() if not profile.optional)
 
 
 def get_profile(name: str) -> Profile:

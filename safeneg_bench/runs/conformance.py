@@ -20,7 +20,7 @@ from safeneg_bench.agents.process import AgentError, AgentProcess
 from safeneg_bench.data import SplitConfig, for_agent, make_split
 from safeneg_bench.data.sources import ensure_pool
 from safeneg_bench.evaluation.rollout import ActionError, check_actions, evaluate
-from safeneg_bench.profiles import PROFILES, budget_from
+from safeneg_bench.profiles import REQUIRED_PROFILES, budget_from
 from safeneg_bench.tasks import get_task
 
 CHECK_TASK = "point-circle2"
@@ -66,9 +66,9 @@ def check_agent(target: str, seed: int = 0, log=print) -> tuple[list[str], list[
         check("config_class is a dataclass", info["has_config_class"], "missing, or not a dataclass")
         table = info["updates_per_profile"]
         check(
-            "updates_per_profile covers every profile",
-            all(p in table for p in PROFILES),
-            f"expected keys {', '.join(PROFILES)}, got {sorted(table)}",
+            "updates_per_profile covers every required profile",
+            all(p in table for p in REQUIRED_PROFILES),
+            f"expected keys {', '.join(REQUIRED_PROFILES)}, got {sorted(table)}",
         )
         task = get_task(CHECK_TASK)
         pool = ensure_pool(task.name, *CHECK_POOL)
