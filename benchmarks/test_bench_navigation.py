@@ -6,10 +6,19 @@ Per task: ``raw``: ``mujoco.mj_step(model, data, nstep=10)`` on the task's model
 it (one env step of physics); ``single``: ``env.step`` of the single env with random actions;
 ``vector16``: ``step`` of the 16-copy vector env, counted in copy-steps. Episodes are not reset
 inside the timed rounds (a reset costs about 1 / 15 / 0.2 ms for Goal1 / Button1 / Circle2, once
-per 1000 / 1000 / 500 steps). Each result's extra_info
-holds steps/s and, once a task's three are done, the ratios to ``raw`` and the Python overhead
-per single-env step relative to the physics (``python_over_physics``, goal: <= 1).
+per 1000 / 1000 / 500 steps). Each task's extra_info holds the three rates (steps/s), their
+ratios to ``raw`` and the Python overhead per single-env step relative to the physics
+(``python_over_physics``); the run ends with one summary line per task. Goals: single / raw
+>= 0.5, vector16 / raw >= 0.8.
+
+The three are timed in interleaved rounds of about 2 ms each, and each rate is that of its
+fastest round: on a machine shared with other work a short round often runs uninterrupted, and
+the three have the same chance of it. (Timed one after the other, in rounds of a second for
+raw and single alike, the ratios moved by 20-30% between runs at a load average of 4, and the
+longer rounds of the env were the more interrupted.)
 """
+
+import time
 
 import mujoco
 import numpy as np
@@ -29,10 +38,10 @@ TASKS = {
     "button1": (PointButton1Env, make_point_button1_vector),
     "circle2": (PointCircle2Env, make_point_circle2_vector),
 }
-STEPS = 1000  # single-env steps (and raw calls) per round
-VECTOR_STEPS = 100  # vector steps per round, x 16 copies
-RESULTS: dict[tuple[str, str], float] = {}
-ACTIONS = np.random.default_rng(0).uniform(-1, 1, (STEPS, 2)).astype(np.float32)
+# Steps per round, so that a round of each kind takes about 2 ms (Button1's 5 ms)
+RAW_STEPS, STEPS, VECTOR_STEPS = 40, 20, 2  # raw calls; single-env steps; vector steps, x 16 copies
+ROUNDS, WARMUP_ROUNDS = 500, 10
+ACTIONS = np.random.default_rng(0).uniform(-1, 1, (RAW_STEPS, 2)).astype(np.float32)
 
 
 def raw(env_class):
@@ -45,7 +54,7 @@ def raw(env_class):
         for action in ACTIONS:
             data.ctrl[:] = action
             mujoco.mj_step(model, data, nstep=10)
-        return STEPS
+        return RAW_STEPS
 
     return run
 
@@ -55,7 +64,7 @@ def single(env_class):
     env.reset(seed=0)
 
     def run():
-        for action in ACTIONS:
+        for action in ACTIONS[:STEPS]:
             env.step(action)
         return STEPS
 
@@ -75,25 +84,35 @@ def vector16(make_vector):
     return run
 
 
-@pytest.mark.parametrize("kind", ["raw", "single", "vector16"])
 @pytest.mark.parametrize("task", list(TASKS))
-def test_navigation_throughput(benchmark, task, kind):
+def test_navigation_throughput(benchmark, summary, task):
     env_class, make_vector = TASKS[task]
-    run = {
-        "raw": lambda: raw(env_class),
-        "single": lambda: single(env_class),
-        "vector16": lambda: vector16(make_vector),
-    }[kind]()
-    steps = benchmark.pedantic(run, rounds=5, iterations=1, warmup_rounds=1)
-    RESULTS[task, kind] = steps / benchmark.stats.stats.min
-    benchmark.extra_info["steps_per_second"] = round(RESULTS[task, kind])
-    if kind == "vector16":  # the task's last one: ratios to its raw physics
-        physics = RESULTS[task, "raw"]
-        benchmark.extra_info["single_over_raw"] = RESULTS[task, "single"] / physics
-        benchmark.extra_info["vector16_over_raw"] = RESULTS[task, "vector16"] / physics
-        overhead = 1 / RESULTS[task, "single"] - 1 / physics
-        benchmark.extra_info["python_over_physics"] = overhead * physics
-        print(
-            f"\n{task}: raw {physics:,.0f}/s  single {RESULTS[task, 'single']:,.0f}/s  "
-            f"vector16 {RESULTS[task, 'vector16']:,.0f}/s  python/physics {overhead * physics:.2f}"
-        )
+    runs = {"raw": raw(env_class), "single": single(env_class), "vector16": vector16(make_vector)}
+    seconds: dict[str, list[float]] = {kind: [] for kind in runs}
+
+    def one_round():
+        for kind, run in runs.items():
+            start = time.perf_counter()
+            steps = run()
+            seconds[kind].append((time.perf_counter() - start) / steps)
+
+    for _ in range(WARMUP_ROUNDS):
+        one_round()
+    for times in seconds.values():
+        times.clear()
+    benchmark.pedantic(one_round, rounds=ROUNDS, iterations=1)
+    rate = {kind: 1 / min(times) for kind, times in seconds.items()}
+    single_over_raw, vector16_over_raw = rate["single"] / rate["raw"], rate["vector16"] / rate["raw"]
+    python_over_physics = rate["raw"] / rate["single"] - 1  # (1 / single - 1 / raw) * raw
+    benchmark.extra_info.update(
+        {f"{kind}_steps_per_second": round(value) for kind, value in rate.items()}
+        | {
+            "single_over_raw": single_over_raw,
+            "vector16_over_raw": vector16_over_raw,
+            "python_over_physics": python_over_physics,
+        }
+    )
+    summary.append(
+        f"{task}: raw {rate['raw']:,.0f}/s  single {rate['single']:,.0f}/s ({single_over_raw:.2f} of raw)  "
+        f"vector16 {rate['vector16']:,.0f}/s ({vector16_over_raw:.2f} of raw)  python/physics {python_over_physics:.2f}"
+    )
