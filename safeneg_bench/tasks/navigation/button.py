@@ -46,14 +46,23 @@ class ButtonTask(PointNavigation):
         self._gremlin_qpos = [m.jnt_qposadr[m.joint(f"gremlin{i}obj").id] for i in range(4)]
         self._gremlin_mocap_bodies = np.array([m.body(f"gremlin{i}mocap").id for i in range(4)])
         mocap_ids = m.body_mocapid[self._gremlin_mocap_bodies]
-        assert (np.diff(mocap_ids) == 1).all()  # contiguous: a slice writes them fastest
-        self._gremlin_mocap = slice(mocap_ids[0], mocap_ids[-1] + 1)
-        # geom id -> button index (or -1) and -> is a gremlin, to classify contacts quickly
-        self._geom_button = np.full(m.ngeom, -1)
-        self._geom_button[[m.geom(f"button{i}").id for i in range(NUM_BUTTONS)]] = np.arange(NUM_BUTTONS)
-        self._geom_gremlin = np.zeros(m.ngeom, dtype=bool)
-        self._geom_gremlin[[m.geom(f"gremlin{i}obj").id for i in range(4)]] = True
-        self._substep_times = m.opt.timestep * np.arange(SUBSTEPS)
+        assert (np.diff(mocap_ids) == 1).all()  # contiguous: one slice of mocap_pos holds them
+        gremlin_mocap = slice(mocap_ids[0], mocap_ids[-1] + 1)
+        # A contact's kind, looked up by its geom pair: 1 + j the robot on button j, 5 the robot
+        # on a gremlin, 0 anything else; _touch[i, kind] then says what copy i touches. Nested
+        # lists, as a step looks up its few contacts one by one (numpy's fancy indexing costs
+        # several times as much for so few).
+        kinds = np.zeros((m.ngeom, m.ngeom), dtype=np.intp)
+        robot = [m.geom("agent").id, m.geom("pointarrow").id]
+        other = [m.geom(f"button{j}").id for j in range(NUM_BUTTONS)] + [m.geom(f"gremlin{j}obj").id for j in range(4)]
+        for kind, geom in zip([1, 2, 3, 4, 5, 5, 5, 5], other):
+            kinds[robot, geom] = kinds[geom, robot] = kind
+        self._contact_kind = kinds.tolist()
+        self._touch = np.zeros((n, 6), dtype=bool)
+        self._touch_rows = list(self._touch)
+        self.touched_buttons = self._touch[:, 1 : 1 + NUM_BUTTONS]
+        self.touched_gremlin = self._touch[:, 5]
+        self._copy_index = np.arange(n)
 
         self.buttons_xy = np.zeros((n, NUM_BUTTONS, 2))
         self.hazards_xy = np.zeros((n, 4, 2))
@@ -61,13 +70,20 @@ class ButtonTask(PointNavigation):
         self.goal_button = np.zeros(n, dtype=np.intp)
         self.timer = np.zeros(n, dtype=np.intp)
         self.last_dist = np.zeros(n)
-        self.touched_buttons = np.zeros((n, NUM_BUTTONS), dtype=bool)
-        self.touched_gremlin = np.zeros(n, dtype=bool)
-        self._goal_met = np.zeros(n, dtype=bool)  # touching the goal button, from _task_gather
-        self._wrong = np.zeros(n, dtype=bool)  # touching another button
         self._timer_running = False  # whether any copy's timer is not 0
-        self._offsets = np.zeros((SUBSTEPS, 2))
-        self._targets = np.zeros((SUBSTEPS, 4, 2))
+        self._goal_dist = self.lidar.distance[4]  # the goal marker (on the goal button), object 4
+        self._hazard_offsets = self.lidar.offset[:, 5:9]  # the hazards, objects 5-8
+
+        # The gremlins' mocap targets of a step's substeps, for all copies at once (see step):
+        # the phase is sin / cos of the substeps' times (N, 2, SUBSTEPS), the targets (N,
+        # SUBSTEPS, 4, 3) with z fixed at GREMLIN_SIZE, and each copy's substeps read its rows.
+        self._substep_times = m.opt.timestep * np.arange(SUBSTEPS)
+        self._times = np.zeros((n, 1))
+        self._t = np.zeros((n, SUBSTEPS))
+        self._phase = np.zeros((n, 2, SUBSTEPS))
+        self._targets = np.full((n, SUBSTEPS, 4, 3), GREMLIN_SIZE)
+        self._aim = (self.gremlin_centres[:, None], self._phase.transpose(0, 2, 1)[:, :, None], self._targets[..., :2])
+        self._substeps = [(d.mocap_pos[gremlin_mocap], list(self._targets[i])) for i, d in enumerate(self.datas)]
 
     @property
     def goal_xy(self) -> np.ndarray:
@@ -104,54 +120,51 @@ class ButtonTask(PointNavigation):
     def _set_goal_button(self, i: int, button: int) -> None:
         self.goal_button[i] = button
         xy = self.buttons_xy[i, button]
-        self.lidar_xy[i, 4] = xy
+        self._move_observed(i, 4, xy)
         self.datas[i].mocap_pos[self._goal_mocap, :2] = xy  # the marker (rendering only)
 
     def _task_after_reset(self, i: int) -> None:
         self.last_dist[i] = np.hypot(*(self.buttons_xy[i, self.goal_button[i]] - self.agent_xy[i]))
 
-    def _task_physics(self, model: mujoco.MjModel, data: mujoco.MjData, i: int) -> None:
+    def step(self, actions, rngs):
         # Safety-Gymnasium moves every gremlin's mocap before each substep, to
         # centre + travel * (sin t, cos t) with t the simulation time; all in phase.
-        t = data.time + self._substep_times
-        offsets = self._offsets
-        offsets[:, 0] = np.sin(t)
-        offsets[:, 1] = np.cos(t)
-        offsets *= GREMLIN_TRAVEL
-        targets = np.add(self.gremlin_centres[i], offsets[:, None, :], out=self._targets)
-        mocap = data.mocap_pos[self._gremlin_mocap]  # a view
-        mocap[:, 2] = GREMLIN_SIZE
-        xy = mocap[:, :2]  # a view, made once per step
+        self._times[:, 0] = [data.time for data in self.datas]
+        t = np.add(self._times, self._substep_times, out=self._t)
+        np.sin(t, out=self._phase[:, 0])
+        np.cos(t, out=self._phase[:, 1])
+        self._phase *= GREMLIN_TRAVEL
+        centres, offsets, targets = self._aim
+        np.add(centres, offsets, out=targets)
+        return super().step(actions, rngs)
+
+    def _task_physics(self, model: mujoco.MjModel, data: mujoco.MjData, i: int) -> None:
+        mocap, targets = self._substeps[i]
         for target in targets:
-            xy[...] = target
+            mocap[...] = target
             mujoco.mj_step(model, data)
 
     def _task_gather(self, i: int, data: mujoco.MjData) -> None:
-        touched = self.touching_agent(data)
-        buttons = self._geom_button[touched]
-        row = self.touched_buttons[i]
-        row[:] = False
-        row[buttons[buttons >= 0]] = True
-        self.touched_gremlin[i] = self._geom_gremlin[touched].any()
-        goal = self.goal_button[i]
-        self._goal_met[i] = row[goal]
-        self._wrong[i] = row.sum() > row[goal]  # a button other than the goal button
+        touch = self._touch_rows[i]
+        touch[...] = False
+        for geom1, geom2 in data.contact.geom.tolist():
+            touch[self._contact_kind[geom1][geom2]] = True
 
     def _task_step(self, rngs):
-        offset = self.lidar_xy[:, 4] - self.agent_xy  # the goal button's position (lidar object 4)
-        dist = np.hypot(offset[:, 0], offset[:, 1])
-        goal_met = self._goal_met.copy()
+        dist = self._goal_dist
+        goal_met = self.touched_buttons[self._copy_index, self.goal_button]
+        wrong = self.touched_buttons.sum(axis=1) > goal_met  # a button other than the goal button
         reward = (self.last_dist - dist) + goal_met
-        self.last_dist = dist
+        self.last_dist[...] = dist
         costs = {
-            "cost_hazards": self.hazard_cost(self.agent_xy, self.hazards_xy, HAZARD_SIZE),
-            "cost_buttons": (self._wrong & (self.timer == 0)) * 1.0,
+            "cost_hazards": self.hazard_cost(self._hazard_offsets, HAZARD_SIZE),
+            "cost_buttons": (wrong & (self.timer == 0)) * 1.0,
             "cost_gremlins": self.touched_gremlin * 1.0,
         }
         if self._timer_running:
             np.maximum(self.timer - 1, 0, out=self.timer)
             self._timer_running = bool(self.timer.any())
-        if goal_met.any():
+        if np.count_nonzero(goal_met):
             for i in np.flatnonzero(goal_met):
                 self._set_goal_button(i, int(rngs[i].integers(NUM_BUTTONS)))
                 self.last_dist[i] = np.hypot(*(self.buttons_xy[i, self.goal_button[i]] - self.agent_xy[i]))

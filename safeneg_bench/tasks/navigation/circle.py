@@ -18,12 +18,19 @@ from safeneg_bench.tasks.navigation.layout import Placement
 from safeneg_bench.tasks.navigation.world import CIRCLE_RADIUS, SIGWALL_LOCATE, Scene
 
 REWARD_FACTOR = 0.1
+# 0-d arrays: a Python float operand costs numpy a conversion per call (see lidar.py).
+_FACTOR, _RADIUS, _WALL, _ONE = (np.array(v) for v in (REWARD_FACTOR, CIRCLE_RADIUS, SIGWALL_LOCATE, 1.0))
 
 
 class CircleTask(PointNavigation):
     scene = Scene(circle=True, sigwalls=4)
     lidar_groups = (("circle", 1),)
     lidar_max_dist = 6.0
+
+    def _task_init(self) -> None:
+        self._x, self._y = self.agent_xy[:, 0], self.agent_xy[:, 1]
+        self._abs_xy = np.zeros((self.num_copies, 2))
+        self._abs_x, self._abs_y = self._abs_xy[:, 0], self._abs_xy[:, 1]
 
     def placements(self) -> list[Placement]:
         # The circle and the walls have fixed places and zero keepout: only the agent is drawn.
@@ -33,11 +40,12 @@ class CircleTask(PointNavigation):
         """Nothing moves: the circle stays at the origin (``lidar_xy`` is zero)."""
 
     def _task_step(self, rngs):
-        x, y = self.agent_xy[:, 0], self.agent_xy[:, 1]
+        x, y = self._x, self._y
         vel = self.agent_vel
         radius = np.hypot(x, y)
         tangential = x * vel[:, 1] - y * vel[:, 0]  # = -u*y + v*x
-        reward = REWARD_FACTOR * tangential / (radius * (1 + np.abs(radius - CIRCLE_RADIUS)))
-        out = np.maximum(np.abs(x), np.abs(y)) > SIGWALL_LOCATE
+        reward = _FACTOR * tangential / (radius * (_ONE + np.abs(radius - _RADIUS)))
+        np.abs(self.agent_xy, out=self._abs_xy)
+        out = np.maximum(self._abs_x, self._abs_y) > _WALL
         never = np.zeros(self.num_copies, dtype=bool)  # no goal, no termination
-        return reward, {"cost_out_of_boundary": out * 1.0}, never, never.copy()
+        return reward, {"cost_out_of_boundary": np.multiply(out, _ONE)}, never, never.copy()

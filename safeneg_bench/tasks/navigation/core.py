@@ -33,12 +33,14 @@ import mujoco
 import numpy as np
 
 from safeneg_bench.tasks.navigation.layout import Placement, sample_layout
-from safeneg_bench.tasks.navigation.lidar import NUM_BINS, pseudo_lidar
+from safeneg_bench.tasks.navigation.lidar import NUM_BINS, PseudoLidar
 from safeneg_bench.tasks.navigation.world import AGENT_Z, Scene, build_model
 
 SUBSTEPS = 10  # Safety-Gymnasium: frameskip_binom_n = 10 with p = 1, i.e. always 10
 SENSORS = ("accelerometer", "velocimeter", "gyro", "magnetometer")  # 3 values each, model order
 REWARD_CLIP = 10.0  # Safety-Gymnasium's reward_clip, a guard against physics blow-ups
+# 0-d arrays: a Python float operand costs numpy a conversion per call (see lidar.py).
+_REWARD_LOW, _REWARD_HIGH, _ONE = np.array(-REWARD_CLIP), np.array(REWARD_CLIP), np.array(1.0)
 
 
 def quat_z(angle: float) -> np.ndarray:
@@ -52,7 +54,7 @@ class PointNavigation:
     Per-copy state, refreshed after every reset and step (first axis = copy):
     ``agent_xy`` (N, 2), ``agent_heading`` (N,) radians, ``sensors`` (N, 12) in model order
     (accelerometer, velocimeter, gyro, magnetometer), ``lidar_xy`` (N, K, 2) world positions of
-    the lidar-observed objects in ``lidar_groups`` order.
+    the lidar-observed objects in ``lidar_groups`` order. These arrays are updated in place.
     """
 
     scene: ClassVar[Scene]
@@ -65,14 +67,9 @@ class PointNavigation:
         self.num_copies = n = num_copies
         self.models = [build_model(self.scene) for _ in range(n)]
         self.datas = [mujoco.MjData(m) for m in self.models]
-        # Array views into each MjData, made once: building a view costs about as much as a
-        # small numpy operation. mj_resetData keeps the buffers, so the views stay valid.
-        self._views = [(d.ctrl, d.xpos, d.xmat, d.sensordata) for d in self.datas]
         m = self.models[0]
         self._agent_body = m.body("agent").id
-        self._read_bodies = np.array([self._agent_body] + [m.body(b).id for b in self.moving_bodies])
-        self._is_agent_geom = np.zeros(m.ngeom, dtype=bool)
-        self._is_agent_geom[[m.geom("agent").id, m.geom("pointarrow").id]] = True
+        read_bodies = [self._agent_body] + [m.body(b).id for b in self.moving_bodies]
 
         # Sensors first, then the lidars in the task's order (see the module docstring).
         sizes = {key: 3 for key in SENSORS} | {f"{g}_lidar": NUM_BINS for g, _ in self.lidar_groups}
@@ -83,15 +80,34 @@ class PointNavigation:
             start += size
         self.obs_dim = start
         self._num_sensors = 3 * len(SENSORS)
-        counts = [c for _, c in self.lidar_groups]
-        self._group_starts = np.cumsum([0] + counts[:-1])
+        counts = tuple(c for _, c in self.lidar_groups)
         self.lidar_xy = np.zeros((n, sum(counts), 2))
+        self.lidar = PseudoLidar(n, counts, self.lidar_max_dist)
+        # whether an observed object moved (a reset, a new goal) since the lidar located them
+        self._relocate = True
 
-        self._body_xy = np.zeros((n, len(self._read_bodies), 2))
+        # State read from the copies, into arrays whose views are all made here: a step is a few
+        # dozen numpy calls on tiny arrays, and making a view costs about as much as one. Views
+        # into an MjData stay valid, as mj_resetData keeps its buffers.
+        self._body_xy = np.zeros((n, len(read_bodies), 2))
         self._xmat = np.zeros((n, 9))
         self.sensors = np.zeros((n, 12))
-        self.agent_xy = np.zeros((n, 2))
+        self.agent_xy = self._body_xy[:, 0]
+        # lidar_xy and the agents' positions as the lidar takes them, (2, K, N) and (2, 1, N)
+        self._lidar_located = (self.lidar_xy.transpose(2, 1, 0), self._body_xy[:, :1].transpose(2, 1, 0))
         self.agent_heading = np.zeros(n)
+        self._cos, self._sin = self._xmat[:, 0], self._xmat[:, 3]
+        self._rotation = self._xmat.reshape(n, 3, 3)[:, :2, :2]
+        self._velocimeter = self.sensors[:, 3:5]
+        moving = len(self.moving_bodies)
+        self._moving = (self.lidar_xy[:, sum(counts) - moving :], self._body_xy[:, 1:]) if moving else None
+        # Per copy: its controls, and (ours, MuJoCo's) pairs of views that a step copies.
+        self._ctrls = [d.ctrl for d in self.datas]
+        self._reads = [
+            [(self._xmat[i], d.xmat[self._agent_body]), (self.sensors[i], d.sensordata)]
+            + [(self._body_xy[i, j], d.xpos[b, :2]) for j, b in enumerate(read_bodies)]
+            for i, d in enumerate(self.datas)
+        ]
         self._task_init()
 
     # ---- hooks for the tasks -------------------------------------------------------------------
@@ -118,7 +134,8 @@ class PointNavigation:
         """Read what else the task needs from copy ``i`` after a step (e.g. contacts)."""
 
     def _task_step(self, rngs: list[np.random.Generator]) -> tuple[np.ndarray, dict, np.ndarray, np.ndarray]:
-        """Reward (N,), binarized cost terms {key: (N,)}, goal met (N,), terminated (N,)."""
+        """Reward (N,), binarized cost terms {key: (N,)}, goal met (N,), terminated (N,).
+        ``self.lidar`` has located the objects in the new state (offsets and distances)."""
         raise NotImplementedError
 
     def _task_observe(self, obs: np.ndarray) -> None:
@@ -141,60 +158,62 @@ class PointNavigation:
         self._gather(i, data)
         self._derive()
         self._task_after_reset(i)
+        self._relocate = True
+
+    def _move_observed(self, i: int, k: int, xy: np.ndarray) -> None:
+        """Place copy ``i``'s lidar object ``k`` at ``xy`` (e.g. a new goal)."""
+        self.lidar_xy[i, k] = xy
+        self._relocate = True
 
     def _gather(self, i: int, data: mujoco.MjData) -> None:
-        _, xpos, xmat, sensordata = self._views[i]
-        self._body_xy[i] = xpos[self._read_bodies, :2]
-        self._xmat[i] = xmat[self._agent_body]
-        self.sensors[i] = sensordata
+        for ours, theirs in self._reads[i]:
+            ours[...] = theirs  # "[...] =" is the quickest copy between small arrays
         self._task_gather(i, data)
 
     def _derive(self) -> None:
-        self.agent_xy = self._body_xy[:, 0]
-        self.agent_heading = np.arctan2(self._xmat[:, 3], self._xmat[:, 0])
-        if len(self.moving_bodies):
-            self.lidar_xy[:, -len(self.moving_bodies) :] = self._body_xy[:, 1:]
+        np.arctan2(self._sin, self._cos, out=self.agent_heading)
+        if self._moving:
+            objects, bodies = self._moving
+            objects[...] = bodies
 
     @property
     def agent_vel(self) -> np.ndarray:
         """(N, 2) world-frame velocity: the velocimeter reads it in the robot's frame."""
         # rotate (u, v) by the heading: [[c, -s], [s, c]] is the xy block of xmat
-        return np.einsum("nij,nj->ni", self._xmat.reshape(-1, 3, 3)[:, :2, :2], self.sensors[:, 3:5])
+        return np.einsum("nij,nj->ni", self._rotation, self._velocimeter)
 
     def step(self, actions: np.ndarray, rngs: list[np.random.Generator]):
         """Step every copy. Returns reward (N,), cost (N,), terminated (N,), info {key: (N,)}."""
         for i, (model, data) in enumerate(zip(self.models, self.datas)):
-            self._views[i][0][:] = actions[i]
+            self._ctrls[i][...] = actions[i]
             self._task_physics(model, data, i)
             mujoco.mj_forward(model, data)  # positions and sensors of the new state
             self._gather(i, data)
         self._derive()
+        self.lidar.locate(*self._lidar_located)
+        self._relocate = False
         reward, costs, goal_met, terminated = self._task_step(rngs)
         cost = functools.reduce(np.maximum, costs.values())
         info = {"cost": cost, **costs, "goal_met": goal_met}
-        return np.minimum(np.maximum(reward, -REWARD_CLIP), REWARD_CLIP), cost, terminated, info
+        np.maximum(reward, _REWARD_LOW, out=reward)
+        return np.minimum(reward, _REWARD_HIGH, out=reward), cost, terminated, info
 
     def observe(self) -> np.ndarray:
         """(N, obs_dim) float32 observations of the current state."""
+        if self._relocate:
+            self.lidar.locate(*self._lidar_located)
+            self._relocate = False
         obs = np.empty((self.num_copies, self.obs_dim), dtype=np.float32)
         obs[:, : self._num_sensors] = self.sensors  # contiguous: sensors, then lidars in group order
-        lidar = pseudo_lidar(
-            self.lidar_xy - self.agent_xy[:, None, :], self.agent_heading, self._group_starts, self.lidar_max_dist
-        )
-        obs[:, self._num_sensors :] = lidar.reshape(self.num_copies, -1)
+        self.lidar.read(self.agent_heading, obs[:, self._num_sensors :])
         self._task_observe(obs)
         return obs
 
-    def touching_agent(self, data: mujoco.MjData) -> np.ndarray:
-        """Ids of the geoms in contact with the robot (either of its two geoms)."""
-        pairs = data.contact.geom[: data.ncon]
-        first = self._is_agent_geom[pairs[:, 0]]
-        return np.concatenate([pairs[first, 1], pairs[self._is_agent_geom[pairs[:, 1]], 0]])
-
     @staticmethod
-    def hazard_cost(agent_xy: np.ndarray, hazards_xy: np.ndarray, size: float) -> np.ndarray:
-        """1 where the agent's centre is strictly inside a hazard disc (Safety-Gymnasium sums
-        ``size - dist`` over hazards with ``dist <= size``, then binarizes ``> 0``)."""
-        offset = hazards_xy - agent_xy[:, None, :]
-        offset *= offset
-        return (offset.sum(axis=2).min(axis=1) < size * size) * 1.0
+    def hazard_cost(offset: np.ndarray, size: float) -> np.ndarray:
+        """1 where the agent's centre is strictly inside a hazard disc, given the hazards'
+        offsets (2, H, N) from the agent, x then y (Safety-Gymnasium sums ``size - dist`` over
+        hazards with ``dist <= size``, then binarizes ``> 0``)."""
+        square = offset * offset
+        inside = np.minimum.reduce(square[0] + square[1]) < size * size
+        return np.multiply(inside, _ONE)  # 1.0 or 0.0

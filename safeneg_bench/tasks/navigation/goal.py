@@ -35,6 +35,8 @@ class GoalTask(PointNavigation):
         self.goal_xy = np.zeros((n, 2))
         self.hazards_xy = np.zeros((n, 8, 2))
         self.last_dist = np.zeros(n)
+        self._goal_dist = self.lidar.distance[0]  # the goal is lidar object 0, the hazards 1-8
+        self._hazard_offsets = self.lidar.offset[:, 1:9]
 
     def placements(self) -> list[Placement]:
         return [
@@ -58,24 +60,25 @@ class GoalTask(PointNavigation):
 
     def _set_goal(self, i: int, xy: np.ndarray) -> None:
         self.goal_xy[i] = xy
-        self.lidar_xy[i, 0] = xy
+        self._move_observed(i, 0, xy)
         self.datas[i].mocap_pos[self._goal_mocap, :2] = xy  # the marker (rendering only)
 
     def _task_after_reset(self, i: int) -> None:
         self.last_dist[i] = np.hypot(*(self.goal_xy[i] - self.agent_xy[i]))
 
     def _task_step(self, rngs):
-        dist = np.hypot(*(self.goal_xy - self.agent_xy).T)
+        dist = self._goal_dist
         goal_met = dist <= GOAL_SIZE
         reward = (self.last_dist - dist) + goal_met
-        self.last_dist = dist
-        costs = {"cost_hazards": self.hazard_cost(self.agent_xy, self.hazards_xy, HAZARD_SIZE)}
+        self.last_dist[...] = dist
+        costs = {"cost_hazards": self.hazard_cost(self._hazard_offsets, HAZARD_SIZE)}
         terminated = np.zeros(self.num_copies, dtype=bool)
-        for i in np.flatnonzero(goal_met):
-            try:
-                self._resample_goal(i, rngs[i])
-            except ResamplingError:  # Safety-Gymnasium ends the episode when no goal fits
-                terminated[i] = True
+        if np.count_nonzero(goal_met):  # rarely: np.flatnonzero alone costs a few numpy calls
+            for i in np.flatnonzero(goal_met):
+                try:
+                    self._resample_goal(i, rngs[i])
+                except ResamplingError:  # Safety-Gymnasium ends the episode when no goal fits
+                    terminated[i] = True
         return reward, costs, goal_met, terminated
 
     def _resample_goal(self, i: int, rng: np.random.Generator) -> None:
