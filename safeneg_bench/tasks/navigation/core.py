@@ -128,7 +128,14 @@ class PointNavigation:
 
     def _task_physics(self, model: mujoco.MjModel, data: mujoco.MjData, i: int) -> None:
         """One env step of physics for copy ``i``; tasks with moving obstacles override it."""
-        mujoco.mj_step(model, data, nstep=SUBSTEPS)
+        # A step starts from the state the last mj_forward computed (the previous step's end, or
+        # the reset), and only the controls changed since, so data holds the position and
+        # velocity stages of the first substep already: mj_step2 (controls, accelerations,
+        # integration) then does what mj_step does, bit for bit, without computing them again
+        # (7% of Goal1's physics). A goal event moves only the goal marker, which collides
+        # with nothing. Button1 moves its gremlins before every substep, so it calls mj_step.
+        mujoco.mj_step2(model, data)
+        mujoco.mj_step(model, data, nstep=SUBSTEPS - 1)
 
     def _task_gather(self, i: int, data: mujoco.MjData) -> None:
         """Read what else the task needs from copy ``i`` after a step (e.g. contacts)."""
