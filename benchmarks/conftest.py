@@ -12,6 +12,7 @@ def summary(request) -> list[str]:
     return request.config.stash.setdefault(_SUMMARY, [])
 
 
+@pytest.hookimpl(trylast=True)  # after pytest-benchmark's table
 def pytest_terminal_summary(terminalreporter, config):
     lines = config.stash.get(_SUMMARY, [])
     if lines:
