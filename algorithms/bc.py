@@ -68,9 +68,9 @@ class BC(SeedStack):
     config_class = BCConfig
     # quick = paper = OSRL's 1e5: at 2e4 BC-Pref was still learning on Point-Goal1 (cost 24.3 / 12.3 / 5.9
     # after 10k / 25k / 100k updates; docs/decisions.md, "Budgets from learning curves")
-    # demo: on Point-Circle2 BC-Pref's cost is near 0 from 10k updates on and BC-Union's as high
-    # at 25k as at 100k (the published learning curves)
-    updates_per_profile = {"smoke": 200, "demo": 25_000, "quick": 100_000, "paper": 100_000}
+    # demo: on Point-Circle2 BC-Union's cost at 10k-25k updates is as high as at 100k (the
+    # published learning curves; docs/decisions.md, "make demo")
+    updates_per_profile = {"smoke": 200, "demo": 12_500, "quick": 100_000, "paper": 100_000}
 
     def __init__(self, config: BCConfig | None = None):
         self.config = config or BCConfig()

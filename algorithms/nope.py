@@ -368,8 +368,9 @@ class NOPE(SeedStack):
         " Non-Preferred Demonstrations? (NOPE)"
     )
     config_class = NOPEConfig
-    # demo: on Point-Circle2 NOPE's cost at 10k updates is half BC-Union's (the published curves)
-    updates_per_profile = {"smoke": 200, "demo": 10_000, "quick": 20_000, "paper": 1_000_000}
+    # demo: on Point-Circle2 NOPE's cost at 5k updates is about half BC-Union's (the published
+    # learning curves; docs/decisions.md, "make demo")
+    updates_per_profile = {"smoke": 200, "demo": 5_000, "quick": 20_000, "paper": 1_000_000}
 
     def __init__(self, config: NOPEConfig | None = None):
         self.config = config or self.config_class()
