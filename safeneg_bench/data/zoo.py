@@ -317,8 +317,8 @@ class ZooSource:
 
     def fingerprint(self, task: str) -> str:
         """Hash of the task's manifest entries (each with its checkpoint's sha256 and the metrics
-        that decide its stratum), the noise levels, the task's kappa and floor, and the velocity
-        task's code (the environment the checkpoints act in)."""
+        that decide its stratum), the noise levels, the task's kappa and floor, and the task's code
+        (the environment the checkpoints act in: :func:`_task_code`)."""
         spec = get_task(task)
         runs = self.pool_runs.get(spec.name)
         try:

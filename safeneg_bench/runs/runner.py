@@ -203,8 +203,10 @@ def _train_and_evaluate(jobs: list[Job], results: list[Result], settings: RunSet
             for curve, act, base_seed in zip(curves, acts, base_seeds):
                 curve.append(curve_point(update, evaluate(act, task, n, base_seed=base_seed)))
             if settings.progress:
-                print(training_progress(results[0].label, task.name, seeds, update, budget.updates,
-                                        time.perf_counter() - started), flush=True)  # fmt: skip
+                seconds = time.perf_counter() - started
+                print(
+                    training_progress(results[0].label, task.name, seeds, update, budget.updates, seconds), flush=True
+                )
 
         data = [view(pool, split) for split in splits]
         options = dict(device=settings.device, progress=settings.progress, on_checkpoint=checkpoint_point)
