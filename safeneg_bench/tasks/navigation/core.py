@@ -3,7 +3,8 @@
 :class:`PointNavigation` is the one implementation behind both the single environments
 (``env.py``, N = 1) and the vector environments (``vector.py``): the physics runs copy by copy
 (one ``mujoco.mj_step(model, data, nstep=10)`` each), while everything around it (rewards,
-costs, lidar) is numpy over all copies at once. A task (``goal.py``, ``button.py``, ``circle.py``)
+costs, lidar) is computed over all copies at once, in numpy or, where numpy's per-call cost would
+outweigh the physics, in loops compiled by numba (the lidar, Circle2's reward). A task (``goal.py``, ``button.py``, ``circle.py``)
 subclasses it and says which objects it has, how they are placed, and how reward, cost and goal
 events are computed.
 
@@ -93,8 +94,7 @@ class PointNavigation:
         self._xmat = np.zeros((n, 9))
         self.sensors = np.zeros((n, 12))
         self.agent_xy = self._body_xy[:, 0]
-        # lidar_xy and the agents' positions as the lidar takes them, (2, K, N) and (2, 1, N)
-        self._lidar_located = (self.lidar_xy.transpose(2, 1, 0), self._body_xy[:, :1].transpose(2, 1, 0))
+        self._lidar_located = (self.lidar_xy, self.agent_xy)
         self.agent_heading = np.zeros(n)
         self._cos, self._sin = self._xmat[:, 0], self._xmat[:, 3]
         self._rotation = self._xmat.reshape(n, 3, 3)[:, :2, :2]
