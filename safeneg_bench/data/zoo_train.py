@@ -93,11 +93,13 @@ def _swimmer_run(limit: float | None) -> RunConfig:
 
 # Per task: the runs `zoo train` does, in order. The velocity tasks' first runs are those the
 # committed zoo was trained with (PPO, 8 envs, one torch thread); the committed Walker2d run
-# saved every 100k steps up to 200k (then every 50k), so a rerun adds a few files.
+# saved every 100k steps up to 200k (then every 50k), so a rerun adds a few files. Walker2d's
+# committed checkpoints record forward_weight 2.0, but the shaping then read a key Walker2d-v4
+# does not report, so they were trained on the task's own reward: their runs say 1.0.
 RUNS: dict[str, list[RunConfig]] = {
     "walker2d-velocity": [
-        RunConfig("reckless", 450_000, 50_000, forward_weight=2.0),
-        RunConfig("penalized-2", 100_000, 50_000, forward_weight=2.0, penalty=2.0, init_from="reckless"),
+        RunConfig("reckless", 450_000, 50_000),
+        RunConfig("penalized-2", 100_000, 50_000, penalty=2.0, init_from="reckless"),
         RunConfig("penalized-10", 100_000, 25_000, forward_weight=1.0, penalty=10.0, init_from="reckless"),
     ],
     "ant-velocity": [RunConfig("reckless", 500_000, 50_000, forward_weight=2.0)],
@@ -111,7 +113,10 @@ RUNS: dict[str, list[RunConfig]] = {
 
 
 class ForwardShaping(gymnasium.Wrapper):
-    """reward + (forward_weight - 1) * forward reward (velocity tasks, training only)."""
+    """reward + (forward_weight - 1) * forward, with forward the reward's forward term (velocity
+    tasks, training only). The v4 envs weigh ``x_velocity`` by 1 in their reward and name that
+    term differently (Ant ``reward_forward``, Swimmer ``forward_reward``; Walker2d does not report
+    it), so ``x_velocity`` is read."""
 
     def __init__(self, env, forward_weight: float):
         super().__init__(env)
@@ -119,7 +124,7 @@ class ForwardShaping(gymnasium.Wrapper):
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        return obs, reward + (self.forward_weight - 1.0) * info.get("reward_forward", 0.0), terminated, truncated, info
+        return obs, reward + (self.forward_weight - 1.0) * info["x_velocity"], terminated, truncated, info
 
 
 def _sb3():
@@ -269,7 +274,9 @@ def _make_venv(spec: TaskSpec, run: RunConfig, seed: int):
 
     def make(i):
         def thunk():
-            env = ForwardShaping(gymnasium.make(spec.gym_id), run.forward_weight)
+            env = gymnasium.make(spec.gym_id)
+            if run.forward_weight != 1.0:
+                env = ForwardShaping(env, run.forward_weight)
             env.reset(seed=seed * 1000 + i)
             return env
 
