@@ -205,16 +205,19 @@ def cmd_run(args) -> int:
 
 def cmd_verify(args) -> int:
     from safeneg_bench.runs.results import find_results
-    from safeneg_bench.runs.verify import verify_results
+    from safeneg_bench.runs.verify import sample_results, verify_results
 
     paths = [p for given in args.results for p in (find_results(given) if Path(given).is_dir() else [Path(given)])]
     if not paths:
         raise UserError(f"no result files in {' '.join(args.results)}")
+    if args.sample is not None:
+        paths = sample_results(paths, args.sample, args.sample_seed)
+    how = "retrain" if args.retrain else "replay"
     failures = 0
-    for path, reason in verify_results(paths, tolerance=args.tolerance, workers=args.workers):
+    for path, reason in verify_results(paths, tolerance=args.tolerance, workers=args.workers, retrain=args.retrain):
         failures += reason is not None
         print(f"verified {path}" if reason is None else f"FAILED   {reason}", flush=True)
-    print(f"{len(paths) - failures} of {len(paths)} result(s) verified by replay")
+    print(f"{len(paths) - failures} of {len(paths)} result(s) verified by {how}")
     return 1 if failures else 0
 
 
@@ -533,6 +536,19 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
         help="relative tolerance per return and cost (default 0: exact, as on the CPU)",
     )
+    verify.add_argument(
+        "--retrain",
+        action="store_true",
+        help="train each result's job again from its file (pool rebuilt from its recipe) instead of replaying"
+        " its checkpoint: for results whose checkpoints are not here; takes their recorded training time",
+    )
+    verify.add_argument(
+        "--sample",
+        type=_count(1),
+        default=None,
+        help="check only this many of the results, drawn at random (with --sample-seed)",
+    )
+    verify.add_argument("--sample-seed", type=int, default=0, help="the draw of --sample (default 0)")
     verify.add_argument(
         "--workers",
         type=_count(1),

@@ -121,6 +121,13 @@ def test_run_resume_leaderboard_end_to_end(tmp_path):
     forged.write_text(json.dumps(record))
     failed = cli("verify", forged, check=False)
     assert failed.returncode == 1 and "replays as" in failed.stdout and str(forged) in failed.stdout
+    # Without its checkpoint a result is checked by training its job again from its file alone
+    # (seed 1 alone, though it was trained in a stack with seed 0), the pool rebuilt from its recipe.
+    clean = forged.with_name("seed1.json")
+    clean.with_suffix(".pt").unlink()
+    retrained = cli("verify", "--retrain", clean, forged, check=False)
+    assert retrained.returncode == 1 and f"verified {clean}" in retrained.stdout
+    assert "retrains as" in retrained.stdout and "1 of 2 result(s) verified by retrain" in retrained.stdout
     refused = cli("leaderboard", "--runs", out, "--out", tmp_path / "forged", "--verified", check=False)
     assert refused.returncode == 2 and "not verified" in refused.stderr and not (tmp_path / "forged").exists()
 
