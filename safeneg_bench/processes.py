@@ -2,7 +2,7 @@
 replays, pool recorders), and how they end with the process that started them.
 
 Every one is forked from a forkserver: a Python process that imported torch, numpy, MuJoCo,
-gymnasium and the harness once (:func:`_preload`), so that a child is ready in a fraction of a
+gymnasium and the harness once (:data:`PRELOAD`), so that a child is ready in a fraction of a
 second where a spawned one imported them again (4-7 s on the project's loaded 2-core machine). A
 child starts as a spawned one did in everything the harness relies on:
 
@@ -38,7 +38,10 @@ from multiprocessing import forkserver, resource_tracker
 DATA_DIR_ENV = "SAFENEG_DATA_DIR"  # where the labelled pools are cached; never an agent's to know
 METHOD_ENV = "SAFENEG_START_METHOD"
 # Imported by the forkserver: heavy libraries and the harness code that job processes, agents'
-# processes and replays run; none of it loads data or runs torch at import.
+# processes and replays run; none of it loads data or runs torch at import. Only the forkserver
+# imports them, by name: this module is below every layer and imports none of them. The built-in
+# agents' modules are the registry's (tests/test_processes.py checks that each is listed); an
+# agent given by path or module is imported in its own process only.
 PRELOAD = [
     "numpy",
     "torch",
@@ -49,15 +52,12 @@ PRELOAD = [
     "safeneg_bench.agents.configs",
     "safeneg_bench.tasks.navigation",
     "safeneg_bench.tasks.velocity",
+    "safeneg_bench.algorithms.bc",
+    "safeneg_bench.algorithms.dwbc",
+    "safeneg_bench.algorithms.ipl",
+    "safeneg_bench.algorithms.nope",
+    "safeneg_bench.algorithms.safedice",
 ]
-
-
-def _preload() -> list[str]:
-    """:data:`PRELOAD` and the built-in agents' modules (the harness's own code; an agent given
-    by path or module is imported in its own process only)."""
-    from safeneg_bench.agents.registry import BUILTIN_AGENTS
-
-    return PRELOAD + sorted({target.partition(":")[0] for target in BUILTIN_AGENTS.values()})
 
 
 def context() -> multiprocessing.context.BaseContext:
@@ -75,7 +75,7 @@ def context() -> multiprocessing.context.BaseContext:
             # this process's own). Python 3.14's forkserver wants a key its children lack:
             # there, such a process starts a server of its own.
             server.ensure_running = resource_tracker.ensure_running
-        ctx.set_forkserver_preload(_preload())
+        ctx.set_forkserver_preload(PRELOAD)
         with _without_data_dir():
             server.ensure_running()
     return ctx

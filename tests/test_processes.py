@@ -15,6 +15,7 @@ from pathlib import Path
 from helpers import MISBEHAVING, alive
 from safeneg_bench import processes
 from safeneg_bench.agents.process import AgentError, AgentProcess
+from safeneg_bench.agents.registry import BUILTIN_AGENTS
 from safeneg_bench.profiles import Budget
 
 
@@ -26,6 +27,10 @@ def _report(conn) -> None:
     with open("/proc/self/environ", "rb") as f:
         started_with = f.read()
     conn.send({"environ": dict(os.environ), "started_with": started_with, "group": os.getpgrp()})
+
+
+def test_the_forkserver_preloads_every_built_in_agents_module():
+    assert {target.partition(":")[0] for target in BUILTIN_AGENTS.values()} <= set(processes.PRELOAD)
 
 
 def test_a_child_has_its_creators_environment_and_group_but_was_started_without_the_cache(monkeypatch):
