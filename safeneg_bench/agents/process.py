@@ -37,7 +37,11 @@ import numpy as np
 
 from safeneg_bench import processes
 from safeneg_bench.agents import wire
+from safeneg_bench.agents.configs import make_config, parse_overrides
 from safeneg_bench.agents.isolation import Scratch, agent_user, become
+from safeneg_bench.agents.loading import load_target
+from safeneg_bench.agents.protocol import train_log_from
+from safeneg_bench.data.sources import data_dir as pool_cache
 from safeneg_bench.errors import BenchError, InputError
 
 
@@ -94,8 +98,6 @@ def _checkpoint(conn, seed_agent, update: int) -> None:
 
 def _train_logs(logs, seeds: int, where: str) -> list[tuple[dict, ...]]:
     """fit_seeds' logs: one per seed, each checked as fit's is."""
-    from safeneg_bench.agents.protocol import train_log_from
-
     if not isinstance(logs, (list, tuple)) or len(logs) != seeds:
         raise InputError(f"{where}: fit_seeds returned {type(logs).__name__}, expected a list of {seeds} training logs")
     return [train_log_from(log, where) for log in logs]
@@ -131,11 +133,7 @@ def _description(reply, target: str) -> dict:
 
 
 def _serve(conn, target: str, overrides: dict, pairs: tuple, isolated: tuple | None = None) -> None:
-    import torch
-
-    from safeneg_bench.agents.configs import make_config, parse_overrides
-    from safeneg_bench.agents.protocol import train_log_from
-    from safeneg_bench.agents.registry import load_target
+    import torch  # here, in the agent's process: importing the agent API imports no torch
 
     if isolated is not None:  # before any agent code: (user, guarded paths, scratch folder)
         try:
@@ -210,8 +208,6 @@ class AgentProcess:
     ``save`` take the index of a seed in the stack; after ``fit`` or ``load`` the index is 0."""
 
     def __init__(self, target: str, overrides: dict | None = None, pairs: tuple[str, ...] = ()):
-        from safeneg_bench.data.sources import data_dir as pool_cache
-
         self._conn, child = multiprocessing.Pipe()
         user = agent_user()  # run --isolate: agent code runs as another OS user
         self._scratch = None if user is None else Scratch(user)
@@ -274,8 +270,6 @@ class AgentProcess:
     def fit(self, data, budget, seed: int, *, device: str = "cpu", progress: bool = False, on_checkpoint=None):
         """The agent's training log; ``on_checkpoint(update)`` is called where the agent reports a
         checkpoint (it may call :meth:`act`)."""
-        from safeneg_bench.agents.protocol import train_log_from
-
         reply = self._call(
             "fit",
             data,

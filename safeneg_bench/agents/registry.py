@@ -18,15 +18,15 @@ from __future__ import annotations
 
 import difflib
 import functools
-import importlib
 import importlib.metadata
 import importlib.util
 import re
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from safeneg_bench.errors import BenchError
+# The module, not its names: describe_agent is looked up when called (tests replace it).
+from safeneg_bench.agents import process
+from safeneg_bench.agents.loading import UnknownAgentError, load_class, load_target
 
 ENTRY_POINT_GROUP = "safeneg_bench.agents"
 
@@ -60,10 +60,6 @@ BUILTIN_AGENTS: dict[str, str] = {
 }
 
 
-class UnknownAgentError(BenchError, LookupError):
-    pass
-
-
 @dataclass(frozen=True)
 class AgentEntry:
     name: str  # the name results are filed under
@@ -75,36 +71,7 @@ class AgentEntry:
         return self.origin == "builtin" and self.name == REFERENCE_AGENT
 
     def load(self) -> type:
-        where, _, attr = self.target.rpartition(":")
-        try:
-            if self.origin == "file":
-                module = _import_file(Path(where))
-            else:
-                module = importlib.import_module(where)
-        except ImportError as err:
-            raise UnknownAgentError(f"agent {self.name!r}: cannot import {where!r} ({err})") from None
-        try:
-            return getattr(module, attr)
-        except AttributeError:
-            raise UnknownAgentError(f"agent {self.name!r}: {where!r} has no attribute {attr!r}") from None
-
-
-def load_target(target: str) -> type:
-    """The class a ``module:attr`` or ``file.py:attr`` target names (imports it)."""
-    where = target.rpartition(":")[0]
-    return AgentEntry(target, target, "file" if where.endswith(".py") else "module").load()
-
-
-@functools.cache
-def _import_file(path: Path):
-    if not path.is_file():
-        raise UnknownAgentError(f"agent file {str(path)!r} does not exist")
-    name = f"safeneg_user_agent_{abs(hash(str(path.resolve())))}"
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module  # dataclasses and pickling look the module up by name
-    spec.loader.exec_module(module)
-    return module
+        return load_class(self.target, self.name, from_file=self.origin == "file")
 
 
 def _builtins() -> dict[str, AgentEntry]:
@@ -126,11 +93,9 @@ def _entry_points() -> dict[str, AgentEntry]:
 def _class_name(entry: AgentEntry, known: dict[str, AgentEntry]) -> str:
     """The name an agent given by path or module is filed under: its class's ``name``, read in
     a process of its own (the harness never imports agent code)."""
-    from safeneg_bench.agents.process import AgentError, describe_agent
-
     try:
-        name = describe_agent(entry.target)["name"]
-    except AgentError as err:
+        name = process.describe_agent(entry.target)["name"]
+    except process.AgentError as err:
         raise UnknownAgentError(f"agent {entry.target!r}: {err}") from None
     if not isinstance(name, str) or not NAME.fullmatch(name):
         raise UnknownAgentError(
@@ -149,16 +114,14 @@ def declaration(target: str) -> dict | None:
     """What the class at ``target`` says of itself, ``{"name", "updates_per_profile"}``, or None
     when its code is not here to ask. A built-in class is read in this process (the harness's own
     code); any other in a process of its own (the harness never imports agent code)."""
-    from safeneg_bench.agents.process import AgentError, describe_agent
-
     if target in BUILTIN_AGENTS.values():
         agent_class = load_target(target)
         return {"name": agent_class.name, "updates_per_profile": dict(agent_class.updates_per_profile)}
     if ":" not in target:
         return None
     try:
-        info = describe_agent(target)
-    except AgentError:
+        info = process.describe_agent(target)
+    except process.AgentError:
         return None
     return {"name": info["name"], "updates_per_profile": info["updates_per_profile"]}
 
