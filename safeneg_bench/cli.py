@@ -221,10 +221,10 @@ def cmd_verify(args) -> int:
 def cmd_render(args) -> int:
     """A video of one evaluation episode of a result: its agent (in a process of its own) loaded
     from the checkpoint beside it, rendered with MuJoCo's offscreen renderer (EGL or OSMesa)."""
-    from safeneg_bench.evaluation.traces import prepare_gl  # before anything imports mujoco
+    from safeneg_bench.evaluation.video import prepare_gl  # before anything imports mujoco
 
     backend = prepare_gl()
-    from safeneg_bench.evaluation.traces import render_result
+    from safeneg_bench.runs.render import render_result
 
     path, played, recorded = render_result(args.result, args.episode, args.out, every=args.every, size=args.size)
     same = (played.ret, played.cost, played.length) == (recorded.ret, recorded.cost, recorded.length)

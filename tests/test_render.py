@@ -12,10 +12,11 @@ import pytest
 from PIL import Image
 
 from safeneg_bench.errors import BenchError
-from safeneg_bench.evaluation.traces import GL_BACKENDS, prepare_gl, render_result
+from safeneg_bench.evaluation.video import GL_BACKENDS, prepare_gl
+from safeneg_bench.runs.render import render_result
 from safeneg_bench.runs.results import read_result
 
-PROBE = "from safeneg_bench.evaluation.traces import prepare_gl; print(prepare_gl())"
+PROBE = "from safeneg_bench.evaluation.video import prepare_gl; print(prepare_gl())"
 
 
 def cli(*args, **env):
