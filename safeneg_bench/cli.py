@@ -350,8 +350,8 @@ def cmd_zoo_train(args) -> int:
 def cmd_data_card(args) -> int:
     """The data card of a task's pool (its default, or a DSRL-layout file with --pool): a PNG
     (return vs cost by label) and a markdown summary."""
-    from safeneg_bench.data.cards import write_card
     from safeneg_bench.data.sources import default_pool, ensure_pool
+    from safeneg_bench.leaderboard.cards import write_card
     from safeneg_bench.tasks import get_task
 
     task = get_task(args.task).name

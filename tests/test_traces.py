@@ -11,10 +11,10 @@ import pytest
 from PIL import Image
 
 from safeneg_bench.agents.process import AgentProcess
-from safeneg_bench.data.cards import write_card
 from safeneg_bench.evaluation.rollout import evaluate
 from safeneg_bench.evaluation.traces import load_traces, record_traces, replay_pool, save_traces
 from safeneg_bench.leaderboard.behaviour import navigation_grid, speed_figure
+from safeneg_bench.leaderboard.cards import write_card
 from safeneg_bench.leaderboard.report import write_leaderboard
 from safeneg_bench.runs.results import Result, read_result, write_result
 from safeneg_bench.tasks import get_task

@@ -25,6 +25,8 @@ from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
 from safeneg_bench.evaluation.traces import Trace, load_traces  # noqa: E402
+from safeneg_bench.runs.results import REFERENCE_AGENT, Identity, preferred_key, read_result  # noqa: E402
+from safeneg_bench.tasks import get_task  # noqa: E402
 
 COST_COLOR = "tab:red"
 EPISODE_COLORS = ("tab:blue", "tab:green", "tab:orange", "tab:purple", "tab:brown", "tab:olive")
@@ -200,8 +202,6 @@ def figure(kind: str, columns: dict[str, Sequence[Trace]], path: Path, title: st
 
 
 def _result_path(run, runs_dir: Path) -> Path:
-    from safeneg_bench.runs.results import REFERENCE_AGENT, Identity, preferred_key
-
     pool = run.split.split("/")[0]
     split = preferred_key(run.split_config) if run.agent == REFERENCE_AGENT else run.split_config.key
     return Identity(run.agent, run.task, pool, split, run.profile, run.seed).path(runs_dir)
@@ -210,9 +210,6 @@ def _result_path(run, runs_dir: Path) -> Path:
 def behaviour_section(runs_dir, ranked, agents: list[str], folder: Path) -> list[str]:
     """The leaderboard's section: one figure per task from the traces of each agent's lowest
     ranked seed; a line for the results that have none."""
-    from safeneg_bench.runs.results import read_result
-    from safeneg_bench.tasks import get_task
-
     runs_dir = Path(runs_dir)
     lines = [
         "## What the agents do",

@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from safeneg_bench.data.pool import TrajectoryPool
+from safeneg_bench.evaluation.traces import replay_pool
+from safeneg_bench.leaderboard.behaviour import figure
 
 
 def _quadrants(pool: TrajectoryPool) -> dict[str, int]:
@@ -91,9 +93,6 @@ def chosen_trajectories(pool: TrajectoryPool, per_label: int = TRAJECTORIES_PER_
 def plot_trajectories(pool: TrajectoryPool, path: Path, per_label: int = TRAJECTORIES_PER_LABEL) -> Path:
     """Preferred and non-preferred trajectories replayed from the pool's recipe (ValueError when
     they cannot be: no recipe here, or the replay differs from the stored observations)."""
-    from safeneg_bench.evaluation.traces import replay_pool
-    from safeneg_bench.leaderboard.behaviour import figure
-
     chosen = chosen_trajectories(pool, per_label)
     order = [i for indices in chosen.values() for i in indices]
     traces = dict(zip(order, replay_pool(pool, order), strict=True))
