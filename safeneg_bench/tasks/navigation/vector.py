@@ -22,6 +22,7 @@ import numpy as np
 from gymnasium.utils import seeding
 from gymnasium.vector.utils import batch_space
 
+from safeneg_bench.tasks import get_task
 from safeneg_bench.tasks.navigation.env import (
     ACTION_SPACE,
     PointButton1Env,
@@ -69,8 +70,6 @@ class PointNavigationVectorEnv(gymnasium.vector.VectorEnv):
 
 def _episode_length(task_name: str) -> int:
     # the registry is the one place that states episode lengths
-    from safeneg_bench.tasks import get_task
-
     return get_task(task_name).episode_length
 
 
