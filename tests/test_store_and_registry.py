@@ -7,7 +7,8 @@ import pytest
 
 from helpers import make_result
 from safeneg_bench.agents import UnknownAgentError, list_agents, resolve_agent
-from safeneg_bench.runs.results import SCHEMA_VERSION, ResultError, migrate_v1, read_result, write_result
+from safeneg_bench.runs.migrate import migrate_v1
+from safeneg_bench.runs.results import SCHEMA_VERSION, ResultError, read_result, write_result
 
 HERE = Path(__file__).parent
 

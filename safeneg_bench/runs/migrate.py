@@ -9,9 +9,10 @@ retrained, so a leaderboard made from the converted store has the same numbers.
 
 from __future__ import annotations
 
+from dataclasses import fields
 from pathlib import Path
 
-from safeneg_bench.runs.results import ResultError, find_results, migrate_v1, read_json, write_result
+from safeneg_bench.runs.results import SCHEMA_VERSION, Result, ResultError, find_results, read_json, write_result
 
 
 def migrate_store(out: Path) -> tuple[int, int]:
@@ -45,3 +46,18 @@ def migrate_store(out: Path) -> tuple[int, int]:
             folder.rmdir()
             folder = folder.parent
     return len(targets), len(plans) - len(targets)
+
+
+def migrate_v1(record: dict) -> Result | None:
+    """A version-1 record as a version-2 result, or None for a shared BC-Pref copy (its owner,
+    the same model and episodes, is migrated). Normalized metrics and the reference summary are
+    dropped: they are recomputed from the episodes when read."""
+    if record.get("schema_version") != 1:
+        raise ValueError(f"schema_version {record.get('schema_version')!r}, expected 1")
+    if "shared_from" in record:
+        return None
+    kept = {f.name for f in fields(Result)}
+    values = {k: v for k, v in record.items() if k in kept}
+    values.update(schema_version=SCHEMA_VERSION)
+    values.setdefault("dataset", None)
+    return Result.from_json(values, where="migrated record")

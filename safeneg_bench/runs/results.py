@@ -12,7 +12,8 @@ D_P, so splits with the same D_P share it. Every check of a file happens in :fun
 a file that fails one raises :class:`ResultError`, one line naming the file.
 
 Schema versions: 2 is this one. Version 1 stored normalized metrics and one BC-Pref copy per
-split; :func:`migrate_v1` turns a version-1 store into this layout (``safeneg-bench migrate``).
+split; :mod:`safeneg_bench.runs.migrate` turns a version-1 store into this layout (``safeneg-bench
+migrate``). What a result records of where it was made is :mod:`safeneg_bench.runs.provenance`'s.
 """
 
 from __future__ import annotations
@@ -20,16 +21,11 @@ from __future__ import annotations
 import json
 import math
 import os
-import platform
 import re
-import subprocess
 import tempfile
 from dataclasses import MISSING, asdict, dataclass, field, fields
-from importlib import metadata
 from pathlib import Path
 
-from packaging.requirements import Requirement
-from packaging.specifiers import SpecifierSet
 from packaging.version import InvalidVersion, Version
 
 from safeneg_bench.agents.registry import REFERENCE_AGENT
@@ -37,25 +33,9 @@ from safeneg_bench.data.splits import SplitConfig
 from safeneg_bench.errors import BenchError
 from safeneg_bench.evaluation.rollout import Episode
 from safeneg_bench.profiles import PROFILES
+from safeneg_bench.runs.provenance import ALLOWED_PYTHON, ALLOWED_TORCH, GIT_COMMIT
 
 SCHEMA_VERSION = 2
-PACKAGES = ("safeneg-bench", "numpy", "torch", "gymnasium", "mujoco", "scipy", "pandas", "rliable", "h5py")
-_GIT_COMMIT = re.compile(r"[0-9a-f]{40}(\+dirty)?|unknown")
-
-
-def _requirement(package: str) -> SpecifierSet:
-    """The version range this package's metadata allows for ``package`` (``python``: requires-python)."""
-    meta = metadata.metadata("safeneg-bench")
-    if package == "python":
-        return SpecifierSet(meta.get("Requires-Python") or "")
-    for line in metadata.requires("safeneg-bench") or []:
-        requirement = Requirement(line)
-        if requirement.name == package and not requirement.marker:
-            return requirement.specifier
-    return SpecifierSet()
-
-
-_PYTHON, _TORCH = _requirement("python"), _requirement("torch")
 _SAFE = re.compile(r"[^A-Za-z0-9_.=,@+-]+")
 
 
@@ -276,10 +256,13 @@ class _Checker:
             f"provenance.versions = {_short(versions)}, expected package names and version strings",
         )
         self.that(
-            _GIT_COMMIT.fullmatch(value["git_commit"]) is not None,
+            GIT_COMMIT.fullmatch(value["git_commit"]) is not None,
             f"provenance.git_commit = {_short(value['git_commit'])}, expected 40 hex digits (+dirty) or 'unknown'",
         )
-        for name, version, allowed in (("python", value["python"], _PYTHON), ("torch", versions.get("torch"), _TORCH)):
+        for name, version, allowed in (
+            ("python", value["python"], ALLOWED_PYTHON),
+            ("torch", versions.get("torch"), ALLOWED_TORCH),
+        ):
             if version is None:
                 continue
             try:
@@ -423,51 +406,3 @@ def find_results(out: str | os.PathLike) -> list[Path]:
     leaderboard checks each one's path, so a stray copy is refused, not counted)."""
     out = Path(out)
     return sorted(p for p in out.rglob("*.json") if not any(part.startswith(".") for part in p.relative_to(out).parts))
-
-
-def git_commit() -> str:
-    here = Path(__file__).resolve().parent
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=here,
-            capture_output=True,
-            text=True,
-            timeout=5,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    if commit.returncode != 0:
-        return "unknown"
-    return commit.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
-
-
-def provenance() -> dict:
-    versions = {}
-    for package in PACKAGES:
-        try:
-            versions[package] = metadata.version(package)
-        except metadata.PackageNotFoundError:
-            versions[package] = None
-    return {
-        "versions": versions,
-        "python": platform.python_version(),
-        "platform": platform.platform(),
-        "git_commit": git_commit(),
-    }
-
-
-def migrate_v1(record: dict) -> Result | None:
-    """A version-1 record as a version-2 result, or None for a shared BC-Pref copy (its owner,
-    the same model and episodes, is migrated). Normalized metrics and the reference summary are
-    dropped: they are recomputed from the episodes when read."""
-    if record.get("schema_version") != 1:
-        raise ValueError(f"schema_version {record.get('schema_version')!r}, expected 1")
-    if "shared_from" in record:
-        return None
-    kept = {f.name for f in fields(Result)}
-    values = {k: v for k, v in record.items() if k in kept}
-    values.update(schema_version=SCHEMA_VERSION)
-    values.setdefault("dataset", None)
-    return Result.from_json(values, where="migrated record")

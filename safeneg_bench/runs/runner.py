@@ -27,16 +27,8 @@ from safeneg_bench.errors import InputError, check_count
 from safeneg_bench.evaluation.rollout import evaluate, evaluation_base_seed
 from safeneg_bench.evaluation.traces import evaluate_and_trace
 from safeneg_bench.profiles import budget_from, get_profile
-from safeneg_bench.runs.results import (
-    Dataset,
-    Identity,
-    Result,
-    ResultError,
-    curve_point,
-    provenance,
-    read_result,
-    write_result,  # fmt: skip
-)
+from safeneg_bench.runs.provenance import provenance
+from safeneg_bench.runs.results import Dataset, Identity, Result, ResultError, curve_point, read_result, write_result
 from safeneg_bench.tasks import get_task
 
 

@@ -1,0 +1,68 @@
+"""Where a result was made: the versions of the packages it ran with, Python's, the platform and
+the harness's git commit (:func:`provenance`, recorded in every result), and what this package
+could have run under (the ranges its metadata allows), which reading a result checks its
+provenance against (:func:`safeneg_bench.runs.results.read_result`).
+"""
+
+from __future__ import annotations
+
+import platform
+import re
+import subprocess
+from importlib import metadata
+from pathlib import Path
+
+from packaging.requirements import Requirement
+from packaging.specifiers import SpecifierSet
+
+PACKAGES = ("safeneg-bench", "numpy", "torch", "gymnasium", "mujoco", "scipy", "pandas", "rliable", "h5py")
+GIT_COMMIT = re.compile(r"[0-9a-f]{40}(\+dirty)?|unknown")
+
+
+def _requirement(package: str) -> SpecifierSet:
+    """The version range this package's metadata allows for ``package`` (``python``: requires-python)."""
+    meta = metadata.metadata("safeneg-bench")
+    if package == "python":
+        return SpecifierSet(meta.get("Requires-Python") or "")
+    for line in metadata.requires("safeneg-bench") or []:
+        requirement = Requirement(line)
+        if requirement.name == package and not requirement.marker:
+            return requirement.specifier
+    return SpecifierSet()
+
+
+# What a result's provenance is checked against (read_result): what this package could have run under.
+ALLOWED_PYTHON, ALLOWED_TORCH = _requirement("python"), _requirement("torch")
+
+
+def git_commit() -> str:
+    here = Path(__file__).resolve().parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    if commit.returncode != 0:
+        return "unknown"
+    return commit.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
+
+def provenance() -> dict:
+    versions = {}
+    for package in PACKAGES:
+        try:
+            versions[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            versions[package] = None
+    return {
+        "versions": versions,
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "git_commit": git_commit(),
+    }
