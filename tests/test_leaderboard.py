@@ -12,7 +12,8 @@ from safeneg_bench.agents.registry import BUILTIN_AGENTS
 from safeneg_bench.data import SplitConfig
 from safeneg_bench.data.pool import PoolError
 from safeneg_bench.leaderboard.report import write_leaderboard
-from safeneg_bench.leaderboard.tables import Run, headline, load_runs, probability_of_improvement, task_table
+from safeneg_bench.leaderboard.store import Run, load_runs
+from safeneg_bench.leaderboard.tables import headline, probability_of_improvement, task_table
 from safeneg_bench.runs.results import ResultError, write_json_atomic
 
 COSTS = {"bc-pref": 10.0, "nope": 20.0, "bc-union": 200.0, "dwbc": 80.0}  # mean episodic cost per agent

@@ -167,7 +167,7 @@ def test_ray_backend_against_a_local_ray_instance(tmp_path, tiny_sweep):
 
 
 def test_splits_with_the_same_preferred_set_share_one_bc_pref(tmp_path):
-    from safeneg_bench.leaderboard.tables import load_runs
+    from safeneg_bench.leaderboard.store import load_runs
 
     other_neg = SplitConfig(n_neg=2, n_union=8, union_neg_fraction=0.5)  # only |D_N| differs: same D_P
     jobs = [Job("bc-union", "point-circle2", 0, split) for split in (TINY_SPLIT, other_neg)]

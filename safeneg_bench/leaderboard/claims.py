@@ -1,8 +1,9 @@
 """What a result claims of its agent, checked against what the harness knows before it is ranked.
 
-A result file is text: anyone can edit one. :func:`load_runs` already refuses a file whose path is
-not its identity, whose episodes are not its seed's paired evaluation seeds, or whose pool differs
-from its pool's; here the claims the board would otherwise take on trust:
+A result file is text: anyone can edit one. :func:`~safeneg_bench.leaderboard.store.load_runs`
+already refuses a file whose path is not its identity, whose episodes are not its seed's paired
+evaluation seeds, or whose pool differs from its pool's; here the claims the board would
+otherwise take on trust:
 
 - the agent's name against its target: a registered name must carry its registered target, a
   registered target one of its registered names (a copy of BC-Union's results relabelled

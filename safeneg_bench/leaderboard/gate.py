@@ -19,7 +19,8 @@ from safeneg_bench.agents.registry import ROLES
 from safeneg_bench.data.splits import SplitConfig
 from safeneg_bench.evaluation.metrics import bootstrap_ci
 from safeneg_bench.evaluation.rollout import evaluate
-from safeneg_bench.leaderboard.tables import BOOTSTRAP_SEED, Interval, Run, load_runs, ranked_runs
+from safeneg_bench.leaderboard.store import Run, load_runs
+from safeneg_bench.leaderboard.tables import BOOTSTRAP_SEED, Interval, ranked_runs
 from safeneg_bench.tasks import get_task
 
 

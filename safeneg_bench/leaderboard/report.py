@@ -13,6 +13,7 @@ from safeneg_bench.agents.registry import ROLES, declaration
 from safeneg_bench.evaluation.metrics import COMPARABLE_RETURN_BAND, comparable_return
 from safeneg_bench.leaderboard import plots
 from safeneg_bench.leaderboard.behaviour import behaviour_section
+from safeneg_bench.leaderboard.store import load_store
 from safeneg_bench.leaderboard.tables import (
     Headline,
     ablation_curves,
@@ -23,7 +24,6 @@ from safeneg_bench.leaderboard.tables import (
     headline,
     jobs,
     keep_agents,
-    load_store,
     probability_of_improvement,
     ranked_runs,
     score_matrices,
