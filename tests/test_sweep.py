@@ -17,7 +17,7 @@ from safeneg_bench.data import SplitConfig
 from safeneg_bench.data.sources import ContrastSource, DataConfig, record_episodes
 from safeneg_bench.errors import InputError
 from safeneg_bench.evaluation.rollout import evaluate
-from safeneg_bench.runs import sweep as sweep_module
+from safeneg_bench.runs import claims
 from safeneg_bench.runs.ablations import ABLATIONS, ablation_splits
 from safeneg_bench.runs.runner import Job, RunSettings, job_path
 from safeneg_bench.runs.sweep import run_sweep
@@ -275,35 +275,31 @@ def test_ctrl_c_keeps_finished_jobs_and_exits_at_once(tmp_path):
 
 
 def test_two_sweeps_never_run_the_same_job(tmp_path):
-    from safeneg_bench.runs.sweep import _claim
-
     settings = RunSettings(tmp_path, "smoke", data=TINY_DATA)
     job = Job("bc-union", "point-circle2", 0, TINY_SPLIT)
-    claim = _claim(job, settings)
-    assert claim is not None and _claim(job, settings) is None  # this process holds it: a live sweep
+    claim = claims.claim_job(job, settings)
+    assert claim is not None and claims.claim_job(job, settings) is None  # this process holds it: a live sweep
     outcome = run_sweep([job], settings, log=lambda line: None)
     assert outcome.skipped == [job] and not outcome.ok
     claim.write_text("999999999")  # a sweep that died (a bare PID, as older claims hold)
-    claim = _claim(job, settings)
-    assert claim is not None and _claim(job, settings) is None
+    claim = claims.claim_job(job, settings)
+    assert claim is not None and claims.claim_job(job, settings) is None
     host, pid, start = claim.read_text().split()
     claim.write_text(f"{host} {pid} {int(start) - 1}")  # this PID, but a process that started earlier
-    assert _claim(job, settings) is not None  # a dead sweep's PID reused: taken over
+    assert claims.claim_job(job, settings) is not None  # a dead sweep's PID reused: taken over
     claim.write_text(f"another-host {pid} {start}")  # cannot be checked from here: live while refreshed
-    assert _claim(job, settings) is None
-    stale = time.time() - sweep_module.STALE_S - 1
+    assert claims.claim_job(job, settings) is None
+    stale = time.time() - claims.STALE_S - 1
     os.utime(claim, (stale, stale))  # not refreshed for longer than STALE_S: its sweep is gone
-    assert _claim(job, settings) is not None
+    assert claims.claim_job(job, settings) is not None
 
 
 def test_a_sweep_refreshes_its_claims_and_releases_each_with_its_result(tmp_path, monkeypatch):
-    from safeneg_bench.runs.sweep import _Heartbeat
-
-    monkeypatch.setattr(sweep_module, "HEARTBEAT_S", 0.05)
+    monkeypatch.setattr(claims, "HEARTBEAT_S", 0.05)
     held = tmp_path / ".held.claim"
     held.write_text("this sweep")
     os.utime(held, (0, 0))
-    heartbeat = _Heartbeat({"job": held})
+    heartbeat = claims.Heartbeat({"job": held})
     time.sleep(0.5)
     assert time.time() - held.stat().st_mtime < 5  # refreshed
     heartbeat.release_all()
