@@ -4,9 +4,9 @@
 (``env.py``, N = 1) and the vector environments (``vector.py``): the physics runs copy by copy
 (one ``mujoco.mj_step(model, data, nstep=10)`` each), while everything around it (rewards,
 costs, lidar) is computed over all copies at once, in numpy or, where numpy's per-call cost would
-outweigh the physics, in loops compiled by numba (the lidar, Circle2's reward). A task (``goal.py``, ``button.py``, ``circle.py``)
-subclasses it and says which objects it has, how they are placed, and how reward, cost and goal
-events are computed.
+outweigh the physics, in loops compiled by numba (the lidar, Circle2's reward). A task
+(``goal.py``, ``button.py``, ``circle.py``) subclasses it and says which objects it has, how they
+are placed, and how reward, cost and goal events are computed.
 
 Step order, as Safety-Gymnasium's ``Builder.step``: apply the action (MuJoCo clamps it to the
 control range, as Safety-Gymnasium's ``np.clip`` does); run 10 physics substeps and
