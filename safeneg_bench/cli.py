@@ -224,10 +224,10 @@ def cmd_verify(args) -> int:
 def cmd_render(args) -> int:
     """A video of one evaluation episode of a result: its agent (in a process of its own) loaded
     from the checkpoint beside it, rendered with MuJoCo's offscreen renderer (EGL or OSMesa)."""
-    from safeneg_bench.evaluation.traces import prepare_gl  # before anything imports mujoco
+    from safeneg_bench.evaluation.video import prepare_gl  # before anything imports mujoco
 
     backend = prepare_gl()
-    from safeneg_bench.evaluation.traces import render_result
+    from safeneg_bench.runs.render import render_result
 
     path, played, recorded = render_result(args.result, args.episode, args.out, every=args.every, size=args.size)
     same = (played.ret, played.cost, played.length) == (recorded.ret, recorded.cost, recorded.length)
@@ -353,8 +353,8 @@ def cmd_zoo_train(args) -> int:
 def cmd_data_card(args) -> int:
     """The data card of a task's pool (its default, or a DSRL-layout file with --pool): a PNG
     (return vs cost by label) and a markdown summary."""
-    from safeneg_bench.data.cards import write_card
     from safeneg_bench.data.sources import default_pool, ensure_pool
+    from safeneg_bench.leaderboard.cards import write_card
     from safeneg_bench.tasks import get_task
 
     task = get_task(args.task).name
