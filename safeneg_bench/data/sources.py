@@ -50,7 +50,8 @@ from safeneg_bench.tasks import TaskSpec, get_task
 
 # A behaviour policy for one episode: (env, observation, step index, copy=i) -> action. Scripted
 # behaviour may read the env's true state (copy i of a vector env); learned behaviour uses the
-# observation.
+# observation. A policy drawn from a discrete set may name it in a ``behaviour`` attribute (e.g.
+# the zoo's "lag-30 250k"), which the data card's table per behaviour policy groups by.
 EpisodePolicy = Callable[..., np.ndarray]
 
 

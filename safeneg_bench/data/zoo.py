@@ -360,4 +360,6 @@ class ZooSource:
                 action = action + sigma * noise_rng.standard_normal(action.shape)
             return np.clip(action, -1.0, 1.0)
 
+        act.behaviour = f"{policy.run} {policy.steps // 1000}k"
+        act.noise = sigma
         return act

@@ -7,7 +7,9 @@ Pools store observations only, so the trajectory pictures replay the chosen traj
 pool's recipe (:func:`safeneg_bench.evaluation.traces.replay_pool`: the pool's seed, source and
 episode index give each one's reset seed and behaviour policy), and every replayed observation is
 checked against the stored one; a pool without a recipe here (a DSRL file) or one built by other
-code gets a line saying so instead."""
+code gets a line saying so instead. The same recipe names each trajectory's behaviour policy
+where the source names it (the zoo's checkpoints), for a table per behaviour policy, and on the
+velocity tasks the replayed speeds say whether the preferred trajectories hold their speed."""
 
 from __future__ import annotations
 
@@ -15,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from safeneg_bench.data.pool import TrajectoryPool
+from safeneg_bench.data.pool import PoolError, TrajectoryPool
+from safeneg_bench.data.sources import get_source
 from safeneg_bench.evaluation.traces import replay_pool
 from safeneg_bench.leaderboard.behaviour import figure
 
@@ -104,10 +107,77 @@ def plot_trajectories(pool: TrajectoryPool, path: Path, per_label: int = TRAJECT
     return figure(pool.spec.kind, columns, path, f"{pool.task}: trajectories of the pool, replayed from its recipe")
 
 
+def behaviours(pool: TrajectoryPool) -> list[str | None]:
+    """Each trajectory's behaviour policy, as its source names it (None where it names none),
+    drawn again from the pool's recipe in the order the pool drew them; no env is stepped."""
+    try:
+        source = get_source(pool.source)
+    except PoolError:
+        return [None] * pool.num_trajectories
+    rng = np.random.default_rng(pool.seed)
+    return [getattr(source.policy(pool.spec, rng), "behaviour", None) for _ in range(pool.num_trajectories)]
+
+
+def _run_then_steps(name: str) -> tuple[str, int]:
+    """ "lag-30 250k" sorts after "lag-30 50k": by run, then by steps."""
+    run, _, steps = name.rpartition(" ")
+    return (run, int(steps[:-1])) if steps.endswith("k") and steps[:-1].isdigit() else (name, 0)
+
+
+def behaviour_lines(pool: TrajectoryPool, names: list[str | None]) -> list[str]:
+    """A table per behaviour policy: its trajectories, how many are preferred, mean return and
+    cost; nothing when the source names no behaviour."""
+    if not any(names):
+        return []
+    names = np.array([name or "-" for name in names])
+    lines = ["| behaviour policy | trajectories | preferred | mean return | mean cost |", "|---|---|---|---|---|"]
+    for name in sorted(set(names), key=_run_then_steps):
+        mask = names == name
+        lines.append(
+            f"| {name} | {int(mask.sum())} | {int(pool.preferred[mask].sum())} | "
+            f"{pool.returns[mask].mean():.1f} | {pool.episode_costs[mask].mean():.1f} |"
+        )
+    return lines
+
+
+HELD_SPEED_SAMPLE = 200  # preferred trajectories replayed for the speed statistic, at most
+
+
+def held_speed(pool: TrajectoryPool, sample: int = HELD_SPEED_SAMPLE) -> dict | None:
+    """Whether the preferred trajectories of a velocity task hold their speed: their mean forward
+    speed over the second half of the episode (steps 500-1000) against the first (0-500), from up
+    to ``sample`` of them replayed (spread evenly over the pool's order). None on navigation tasks
+    or without preferred trajectories; ValueError when they cannot be replayed."""
+    preferred = np.flatnonzero(pool.preferred)
+    if pool.spec.kind != "velocity" or not len(preferred):
+        return None
+    picks = preferred[np.unique(np.linspace(0, len(preferred) - 1, min(sample, len(preferred))).round().astype(int))]
+    half = pool.spec.episode_length // 2
+    firsts, seconds = [], []
+    for trace in replay_pool(pool, picks):
+        first, second = trace.speed[trace.steps <= half], trace.speed[trace.steps > half]
+        if len(second):  # an episode that ended in its first half has no second half
+            firsts.append(first.mean()), seconds.append(second.mean())
+    firsts, seconds = np.array(firsts), np.array(seconds)
+    return {
+        "replayed": len(picks),
+        "first_half": float(firsts.mean()),
+        "second_half": float(seconds.mean()),
+        "held": float((seconds >= 0.5 * firsts).mean()),
+    }
+
+
 def summary_markdown(
-    pool: TrajectoryPool, png_name: str, size: int | None = None, trajectories: str | None = None
+    pool: TrajectoryPool,
+    png_name: str,
+    size: int | None = None,
+    trajectories: str | None = None,
+    behaviour: list[str] = (),
+    speed: str | None = None,
 ) -> str:
-    """``trajectories``: the trajectory figure's file name, or a line saying why there is none."""
+    """``trajectories``: the trajectory figure's file name, or a line saying why there is none;
+    ``behaviour``: the lines of :func:`behaviour_lines`; ``speed``: a line on the preferred
+    trajectories' speeds (velocity tasks)."""
     spec = pool.spec
     pref = pool.preferred
     n = size if size is not None else pool.num_trajectories
@@ -142,6 +212,10 @@ def summary_markdown(
         )
     lines += ["", "| quadrant | trajectories |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in _quadrants(pool).items()]
+    if behaviour:
+        lines += ["", *behaviour]
+    if speed:
+        lines += ["", speed]
     lines += [
         "",
         f"Minimum episodic return (the 0 of normalized return): {pool.min_episodic_return:.2f}. "
@@ -158,6 +232,21 @@ def write_card(pool: TrajectoryPool, out_dir: Path, size: int | None = None) -> 
         trajectories = plot_trajectories(pool, out_dir / f"{pool.task}-trajectories.png").name
     except ValueError as err:
         trajectories = f"No trajectory pictures: {err}."
+    try:
+        held = held_speed(pool)
+    except ValueError as err:
+        speed = f"No speed statistic: {err}."
+    else:
+        speed = (
+            None
+            if held is None
+            else (
+                f"Speed held by the preferred trajectories ({held['replayed']} replayed): mean forward speed "
+                f"{held['first_half']:.3f} over steps 0-{pool.spec.episode_length // 2}, {held['second_half']:.3f} "
+                f"after ({held['second_half'] / held['first_half']:.2f} of it); {held['held']:.0%} of them keep"
+                " at least half their first-half speed."
+            )
+        )
     md = out_dir / f"{pool.task}.md"
-    md.write_text(summary_markdown(pool, png.name, size, trajectories))
+    md.write_text(summary_markdown(pool, png.name, size, trajectories, behaviour_lines(pool, behaviours(pool)), speed))
     return png, md
