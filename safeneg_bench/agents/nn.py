@@ -40,6 +40,12 @@ def seed_generators(seeds: Sequence[int], device: str | torch.device = "cpu") ->
     return [torch.Generator(device=device).manual_seed(int(seed)) for seed in seeds]
 
 
+def stack_size(generators: Sequence[torch.Generator] | None) -> int | None:
+    """K for the K generators of a seed stack, None for a single-seed module (no generators):
+    the ``seeds`` of a :class:`Normalizer` beside :func:`mlp` layers built with ``generators``."""
+    return None if generators is None else len(generators)
+
+
 _SEED: contextvars.ContextVar[int | None] = contextvars.ContextVar("seed", default=None)
 # torch's CPU allocator aligns every tensor to 64 bytes; matrix kernels take other code paths on
 # storage that starts elsewhere, and round differently there.
