@@ -17,19 +17,16 @@ from torch import nn
 from safeneg_bench.agents.nn import (
     ActionBounds,
     Normalizer,
-    SeedStack,
     SeedSteps,
     config_from,
     load_checkpoint,
     load_seed,
-    log_steps,
     mlp,
     per_seed,
     save_checkpoint,
     seed_generators,
-    training_steps,
 )
-from safeneg_bench.agents.protocol import Budget
+from safeneg_bench.agents.training import Trainer
 from safeneg_bench.data.views import AgentData
 
 
@@ -62,7 +59,7 @@ class DeterministicActor(nn.Module):
         return self.bounds.from_unit(self.net(self.normalizer(obs)))
 
 
-class BC(SeedStack):
+class BC(Trainer):
     name = "bc"
     citation = "Pomerleau, Efficient training of artificial neural networks for autonomous navigation, 1991"
     config_class = BCConfig
@@ -85,42 +82,33 @@ class BC(SeedStack):
         )
         self._dims = dict(obs_dim=dims["obs_dim"], act_dim=dims["act_dim"], low=low.tolist(), high=high.tolist())
 
-    def fit_seeds(
-        self,
-        data: list[AgentData],
-        budget: Budget,
-        seeds: list[int],
-        *,
-        device: str = "cpu",
-        progress: bool = False,
-        on_checkpoint=None,
-    ) -> list[list[dict]]:
-        """One actor per seed, trained together on its own data (SeedStack)."""
+    # Training (safeneg_bench.agents.training: fit_seeds calls prepare, then update per step) -----
+
+    training_state = ("_steps", "_optimizer")
+
+    def prepare(self, data: list[AgentData], updates: int) -> None:
+        """One actor per seed, on its own data's statistics, and its sampler of D_U rows."""
         space, union = data[0].action_space, data[0].union
         dims = dict(obs_dim=union.observations.shape[1], act_dim=union.actions.shape[1], low=space.low, high=space.high)
-        self._build(dims, seed_generators(seeds))
+        self._build(dims, seed_generators(self.seeds))
         self.actor.normalizer.fit(*(d.union.observations for d in data))
-        self.device = torch.device(device)
         self.actor.to(self.device)
-        steps = SeedSteps([d.union for d in data], self.device)
-        rngs = [np.random.default_rng(seed) for seed in seeds]
-        optimizer = torch.optim.Adam(self.actor.parameters(), lr=self.config.learning_rate)
-        logs, logged = [[] for _ in seeds], log_steps(budget.updates)
+        self._steps = SeedSteps([d.union for d in data], self.device)
+        self._optimizer = torch.optim.Adam(self.actor.parameters(), lr=self.config.learning_rate)
 
-        def mse(obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-            return ((self.actor(obs) - actions) ** 2).mean(dim=(1, 2))
+    def _mse(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        return ((self.actor(obs) - actions) ** 2).mean(dim=(1, 2))
 
-        for step in training_steps(budget, f"{self.name} fit", progress, on_checkpoint):
-            batch = steps.sample(rngs, self.config.batch_size)  # [K, B]
-            losses = per_seed(mse, steps["observations"][batch], steps["actions"][batch])
-            optimizer.zero_grad(set_to_none=True)
-            losses.sum().backward()  # the seeds share no parameter: each gets its own loss's gradient
-            optimizer.step()
-            if step in logged:
-                for log, loss in zip(logs, losses.tolist()):
-                    log.append({"update": step, "bc_loss": loss})
-        self.actor.eval()
-        return logs
+    def update(self, step: int) -> dict[str, torch.Tensor]:
+        """One regression step on a batch of each seed's D_U."""
+        batch = self._steps.sample(self.rngs, self.config.batch_size)  # [K, B]
+        losses = per_seed(self._mse, self._steps["observations"][batch], self._steps["actions"][batch])
+        self._optimizer.zero_grad(set_to_none=True)
+        losses.sum().backward()  # the seeds share no parameter: each gets its own loss's gradient
+        self._optimizer.step()
+        return {"bc_loss": losses.detach()}
+
+    # Acting and checkpoints ---------------------------------------------------------------
 
     def seed_agent(self, k: int) -> BC:
         agent = BC(self.config)

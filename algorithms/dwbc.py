@@ -54,9 +54,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from safeneg_bench.agents.nn import SeedSteps, linear, log_steps, per_seed, seed_generators, training_steps
+from safeneg_bench.agents.nn import SeedSteps, linear, per_seed, seed_generators
 from safeneg_bench.agents.policies import ActorAgent, TanhGaussianActor, weighted_bc_loss
-from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.data.views import AgentData
 
 
@@ -148,21 +147,14 @@ class DWBC(ActorAgent):
         self.discriminator: Discriminator | None = None
         self.device = torch.device("cpu")
 
-    def fit_seeds(
-        self,
-        data: list[AgentData],
-        budget: Budget,
-        seeds: list[int],
-        *,
-        device: str = "cpu",
-        progress: bool = False,
-        on_checkpoint=None,
-    ) -> list[list[dict]]:
-        """One actor and discriminator per seed, trained together, each on its own data (SeedStack)."""
+    # Training (safeneg_bench.agents.training: fit_seeds calls prepare, then update per step) -----
+
+    training_state = ("_parts", "_policy_opt", "_disc_opt", "_every", "_disc_loss")
+
+    def prepare(self, data: list[AgentData], updates: int) -> None:
+        """One actor and discriminator per seed, on its own data's statistics, and their samplers."""
         cfg = self.config
-        generators = seed_generators(seeds)
-        rngs = [np.random.default_rng(seed) for seed in seeds]
-        self.device = torch.device(device)
+        generators = seed_generators(self.seeds)
         space, union = data[0].action_space, data[0].union
         obs_dim, act_dim = union.observations.shape[1], union.actions.shape[1]
         self.actor = TanhGaussianActor(
@@ -181,69 +173,63 @@ class DWBC(ActorAgent):
         )
         self.actor.to(self.device)
         self.discriminator.to(self.device)
-        parts = {
+        self._parts = {
             "N": SeedSteps([d.non_preferred for d in data], self.device),
             "U": SeedSteps([d.union for d in data], self.device),
         }
-        policy_opt = torch.optim.Adam(
+        self._policy_opt = torch.optim.Adam(
             self.actor.parameters(), lr=cfg.learning_rate, weight_decay=cfg.policy_weight_decay
         )
-        disc_opt = torch.optim.Adam(self.discriminator.parameters(), lr=cfg.learning_rate)
+        self._disc_opt = torch.optim.Adam(self.discriminator.parameters(), lr=cfg.learning_rate)
+        self._every = self.schedule(cfg, updates)["discriminator_every"]
+        self._disc_loss = torch.full((len(self.seeds),), float("nan"))  # logged before its first update
 
-        def batch(key: str) -> list[torch.Tensor]:
-            """A batch of each seed's rows of D_N or D_U: observations and actions, [K, B, ...]."""
-            rows = parts[key].sample(rngs, cfg.batch_size)
-            return [parts[key]["observations"][rows], parts[key]["actions"][rows]]
+    def _batch(self, key: str) -> list[torch.Tensor]:
+        """A batch of each seed's rows of D_N or D_U: observations and actions, [K, B, ...]."""
+        part = self._parts[key]
+        rows = part.sample(self.rngs, self.config.batch_size)
+        return [part["observations"][rows], part["actions"][rows]]
 
-        def score(obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-            """d and log pi of a seed's batch, [1, B] each."""
-            log_pi = self.actor.log_prob_per_dim(obs, act)
-            d = self.discriminator(self.actor.normalizer(obs), act, rescale_log_pi(log_pi, cfg.log_pi_range))
-            return d, log_pi.sum(-1)
+    def _score(self, obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """d and log pi of a seed's batch, [1, B] each."""
+        log_pi = self.actor.log_prob_per_dim(obs, act)
+        d = self.discriminator(self.actor.normalizer(obs), act, rescale_log_pi(log_pi, self.config.log_pi_range))
+        return d, log_pi.sum(-1)
 
-        def losses(union_obs, union_act, neg_obs=None, neg_act=None) -> dict[str, torch.Tensor]:
-            """One seed's policy loss (and, given D_N rows, discriminator loss), [1] each. The
-            weights are detached: the discriminator's step leaves them as they are."""
-            d_union, log_pi_union = score(union_obs, union_act)
-            weights = policy_weights(d_union, cfg.alpha, cfg.eta)
-            out = {
-                "policy": weighted_bc_loss(log_pi_union, weights),
-                "weight_mean": weights.mean(-1),
-                "weight_std": weights.std(-1),
-            }
-            if neg_obs is not None:
-                out["discriminator"] = pu_loss(score(neg_obs, neg_act)[0], d_union, cfg.eta)
-            return out
+    def _losses(self, union_obs, union_act, neg_obs=None, neg_act=None) -> dict[str, torch.Tensor]:
+        """One seed's policy loss (item 3; and, given D_N rows, discriminator loss, item 2), [1]
+        each. The weights are detached: the discriminator's step leaves them as they are."""
+        cfg = self.config
+        d_union, log_pi_union = self._score(union_obs, union_act)
+        weights = policy_weights(d_union, cfg.alpha, cfg.eta)
+        out = {
+            "policy": weighted_bc_loss(log_pi_union, weights),
+            "weight_mean": weights.mean(-1),
+            "weight_std": weights.std(-1),
+        }
+        if neg_obs is not None:
+            out["discriminator"] = pu_loss(self._score(neg_obs, neg_act)[0], d_union, cfg.eta)
+        return out
 
-        every = self.schedule(cfg, budget.updates)["discriminator_every"]
-        logs, logged = [[] for _ in seeds], log_steps(budget.updates)
-        disc_loss = torch.full((len(seeds),), float("nan"))
-        for step in training_steps(budget, f"{self.name} fit", progress, on_checkpoint):
-            union = batch("U")
-            # The discriminator learns on every `every`-th iteration only (1-based count; schedule).
-            # D_N enters nothing else, so it is sampled only then.
-            learns = step % every == 0
-            out = per_seed(losses, *union, *(batch("N") if learns else ()))
-            if learns:
-                disc_loss = out["discriminator"]  # [K]: the seeds share no parameter
-                disc_opt.zero_grad(set_to_none=True)
-                disc_loss.sum().backward()
-                disc_opt.step()
-            policy_loss = out["policy"]
-            policy_opt.zero_grad(set_to_none=True)
-            policy_loss.sum().backward()
-            policy_opt.step()
-            if step in logged:
-                values = zip(*(v.tolist() for v in (policy_loss, disc_loss, out["weight_mean"], out["weight_std"])))
-                for log, (policy, disc, mean, std) in zip(logs, values):
-                    log.append(
-                        {
-                            "update": step,
-                            "policy_loss": policy,
-                            "discriminator_loss": disc,
-                            "weight_mean": mean,
-                            "weight_std": std,
-                        }
-                    )
-        self.actor.eval()
-        return logs
+    def update(self, step: int) -> dict[str, torch.Tensor]:
+        """A discriminator step on every ``every``-th update (1-based count; schedule), then a
+        policy step."""
+        union = self._batch("U")
+        # D_N enters nothing but the discriminator's loss, so it is sampled only when that learns.
+        learns = step % self._every == 0
+        out = per_seed(self._losses, *union, *(self._batch("N") if learns else ()))
+        if learns:
+            self._disc_opt.zero_grad(set_to_none=True)
+            out["discriminator"].sum().backward()  # [K]: the seeds share no parameter
+            self._disc_opt.step()
+            self._disc_loss = out["discriminator"].detach()
+        policy_loss = out["policy"]
+        self._policy_opt.zero_grad(set_to_none=True)
+        policy_loss.sum().backward()
+        self._policy_opt.step()
+        return {
+            "policy_loss": policy_loss.detach(),
+            "discriminator_loss": self._disc_loss,
+            "weight_mean": out["weight_mean"],
+            "weight_std": out["weight_std"],
+        }

@@ -20,13 +20,13 @@ from torch import nn
 from safeneg_bench.agents.nn import (
     ActionBounds,
     Normalizer,
-    SeedStack,
     config_from,
     load_checkpoint,
     load_seed,
     mlp,
     save_checkpoint,
 )
+from safeneg_bench.agents.training import Trainer
 
 
 class TanhGaussianActor(nn.Module):
@@ -133,10 +133,10 @@ def load_actor_checkpoint(path: str | Path, config_class: type):
     return config, actor.eval()
 
 
-class ActorAgent(SeedStack):
+class ActorAgent(Trainer):
     """act / save / load for agents whose actions come from one :class:`TanhGaussianActor`
     (``self.actor``, stacked after ``fit_seeds``) and whose config is ``config_class`` (DWBC,
-    SafeDICE)."""
+    SafeDICE); they train with :class:`~safeneg_bench.agents.training.Trainer`."""
 
     config_class: type
 
