@@ -47,6 +47,11 @@ Departures, and why:
   proportion (rate x updates constant), to at most 1e-3: 1e-3 for the quick profile's 10,000.
   At the authors' 1e-5 the quick actor is barely fitted (Walker2d return 62 against 1,541 at
   1e-3; docs/decisions.md, "Budgets from learning curves").
+
+Checkpoints hold the actor, which alone acts, and what ``dice_weights`` needs besides: the
+discriminator, nu, alpha and the reward's mean and std, so that a loaded agent weighs
+transitions as the fitted one did. A checkpoint of the actor alone (SafeDICE's earlier format)
+loads and acts as before.
 """
 
 from __future__ import annotations
@@ -63,16 +68,15 @@ from safeneg_bench.agents.nn import (
     SeedSteps,
     StackedLinear,
     linear,
+    load_checkpoint,
     load_seed,
-    log_steps,
     mlp,
     only_seed,
     per_seed,
+    save_checkpoint,
     seed_generators,
-    training_steps,
 )
 from safeneg_bench.agents.policies import ActorAgent, TanhGaussianActor, weighted_bc_loss
-from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.data.views import AgentData
 
 
@@ -179,42 +183,14 @@ class SafeDICE(ActorAgent):
         logits = self.discriminator(self._disc_input(obs, actions)).squeeze(-1)
         return (safedice_reward(logits, self.alpha) - self.reward_mean) / self.reward_std
 
-    @torch.no_grad()
-    def dice_weights(
-        self, observations: np.ndarray, actions: np.ndarray, next_observations: np.ndarray, terminals: np.ndarray
-    ) -> np.ndarray:
-        """The BC weights exp(adv - 1) / mean of a fitted agent on a batch of transitions."""
-        obs, act, nxt, term = (
-            torch.as_tensor(np.asarray(x, np.float32), device=self.device)
-            for x in (observations, actions, next_observations, terminals)
-        )
-        return normalized_weights(self._advantage(self._rewards(obs, act), obs, nxt, term)).cpu().numpy()
+    # Training (safeneg_bench.agents.training: fit_seeds calls prepare, then update per step) -----
 
-    def seed_agent(self, k: int) -> SafeDICE:
-        """Seed k of a stacked fit, with its discriminator, nu and reward statistics (dice_weights)."""
-        agent = super().seed_agent(k)
-        obs_dim, act_dim = self.actor.spec["obs_dim"], self.actor.spec["act_dim"]
-        hidden = tuple(self.config.hidden)
-        agent.discriminator = load_seed(_he_mlp(obs_dim + act_dim, hidden), self.discriminator, k).to(self.device)
-        agent.nu = load_seed(_he_mlp(obs_dim, hidden), self.nu, k).to(self.device)
-        agent.alpha, agent.reward_mean, agent.reward_std = (values[k] for values in self._reward_stats)
-        return agent
+    training_state = ("_noise", "_N", "_U", "_disc_opt", "_nu_opt", "_actor_opt", "_pretrain", "_union_rewards")
 
-    def fit_seeds(
-        self,
-        data: list[AgentData],
-        budget: Budget,
-        seeds: list[int],
-        *,
-        device: str = "cpu",
-        progress: bool = False,
-        on_checkpoint=None,
-    ) -> list[list[dict]]:
-        """The networks of each seed, trained together, each on its own data (SeedStack)."""
+    def prepare(self, data: list[AgentData], updates: int) -> None:
+        """The networks of each seed, on its own data's statistics, their optimizers and samplers."""
         cfg = self.config
-        init, noise = seed_generators(seeds), seed_generators(seeds)  # networks' draws apart from training's
-        rngs = [np.random.default_rng(seed) for seed in seeds]
-        self.device = dev = torch.device(device)
+        init, self._noise = seed_generators(self.seeds), seed_generators(self.seeds)  # networks' draws apart
         space, union = data[0].action_space, data[0].union
         obs_dim, act_dim = union.observations.shape[1], union.actions.shape[1]
         self.actor = TanhGaussianActor(
@@ -232,97 +208,97 @@ class SafeDICE(ActorAgent):
         self.discriminator = _he_mlp(obs_dim + act_dim, cfg.hidden, init)
         self.nu = _he_mlp(obs_dim, cfg.hidden, init)
         for module in (self.actor, self.discriminator, self.nu):
-            module.to(dev)
-        N = SeedSteps([d.non_preferred for d in data], dev, ("observations", "actions", "next_observations"))
-        U = SeedSteps([d.union for d in data], dev, ("observations", "actions", "next_observations", "terminals"))
-        disc_opt = torch.optim.Adam(self.discriminator.parameters(), lr=cfg.discriminator_lr)
-        nu_opt = torch.optim.Adam(self.nu.parameters(), lr=cfg.nu_lr)
-        schedule = self.schedule(cfg, budget.updates)
-        actor_opt = torch.optim.Adam(self.actor.parameters(), lr=schedule["actor_lr"])
-        pretrain = schedule["pretrain"]
-        B, K = cfg.batch_size, len(seeds)
-        self._reward_stats = ([float("nan")] * K,) * 3  # alpha, reward mean and std of each seed
+            module.to(self.device)
+        keys = ("observations", "actions", "next_observations")
+        self._N = SeedSteps([d.non_preferred for d in data], self.device, keys)
+        self._U = SeedSteps([d.union for d in data], self.device, (*keys, "terminals"))
+        self._disc_opt = torch.optim.Adam(self.discriminator.parameters(), lr=cfg.discriminator_lr)
+        self._nu_opt = torch.optim.Adam(self.nu.parameters(), lr=cfg.nu_lr)
+        schedule = self.schedule(cfg, updates)
+        self._actor_opt = torch.optim.Adam(self.actor.parameters(), lr=schedule["actor_lr"])
+        self._pretrain = schedule["pretrain"]
+        self._reward_stats = ([float("nan")] * len(self.seeds),) * 3  # alpha, reward mean and std of each seed
 
-        def uniform():
-            return torch.stack([torch.rand(B, 1, generator=g) for g in noise]).to(dev)  # [K, B, 1]
+    def _uniform(self) -> torch.Tensor:
+        """U[0, 1) interpolation weights, [K, B, 1], seed k's from its own noise generator."""
+        B = self.config.batch_size
+        return torch.stack([torch.rand(B, 1, generator=g) for g in self._noise]).to(self.device)
 
-        def initial_states() -> torch.Tensor:
-            """B rows of each seed's D_U trajectory starts, [K, B]."""
-            rows = [p.starts[r.integers(0, len(p.starts), B)] + o for p, r, o in zip(U.parts, rngs, U.offsets)]
-            return torch.as_tensor(np.stack(rows), device=dev)
+    def _initial_states(self) -> torch.Tensor:
+        """B rows of each seed's D_U trajectory starts, [K, B]."""
+        U, B = self._U, self.config.batch_size
+        rows = [p.starts[r.integers(0, len(p.starts), B)] + o for p, r, o in zip(U.parts, self.rngs, U.offsets)]
+        return torch.as_tensor(np.stack(rows), device=self.device)
 
-        def discriminator_loss(neg_obs, neg_act, union_obs, union_act, u, order) -> torch.Tensor:
-            """Item 1 for one seed's batch, [1]."""
-            x_neg, x_union = self._disc_input(neg_obs, neg_act), self._disc_input(union_obs, union_act)
-            shuffled = x_union.gather(1, order[..., None].expand_as(x_union))
-            mixed = torch.cat([interpolate(x_neg, x_union, u), interpolate(shuffled, x_union, u)], dim=1)
-            gan = F.softplus(-self.discriminator(x_neg)).mean((1, 2))
-            gan = gan + F.softplus(self.discriminator(x_union)).mean((1, 2))
-            return gan + cfg.discriminator_gp * gradient_penalty(self.discriminator, mixed, target_norm=1.0)
+    def _discriminator_loss(self, neg_obs, neg_act, union_obs, union_act, u, order) -> torch.Tensor:
+        """Item 1 for one seed's batch, [1]."""
+        x_neg, x_union = self._disc_input(neg_obs, neg_act), self._disc_input(union_obs, union_act)
+        shuffled = x_union.gather(1, order[..., None].expand_as(x_union))
+        mixed = torch.cat([interpolate(x_neg, x_union, u), interpolate(shuffled, x_union, u)], dim=1)
+        gan = F.softplus(-self.discriminator(x_neg)).mean((1, 2))
+        gan = gan + F.softplus(self.discriminator(x_union)).mean((1, 2))
+        return gan + self.config.discriminator_gp * gradient_penalty(self.discriminator, mixed, target_norm=1.0)
 
-        def main_losses(obs, actions, nxt, terminals, rewards, s0, neg_obs, neg_next, u) -> dict[str, torch.Tensor]:
-            """Items 4-5 for one seed's batch, [1] each."""
-            adv = self._advantage(rewards, obs, nxt, terminals)
-            norm = self.actor.normalizer
-            smooth_at = torch.cat(
-                [norm(obs), interpolate(norm(neg_obs), norm(obs), u), interpolate(norm(neg_next), norm(nxt), u)], dim=1
+    def _main_losses(self, obs, actions, nxt, terminals, rewards, s0, neg_obs, neg_next, u) -> dict[str, torch.Tensor]:
+        """Items 4-5 for one seed's batch, [1] each."""
+        cfg = self.config
+        adv = self._advantage(rewards, obs, nxt, terminals)
+        norm = self.actor.normalizer
+        smooth_at = torch.cat(
+            [norm(obs), interpolate(norm(neg_obs), norm(obs), u), interpolate(norm(neg_next), norm(nxt), u)], dim=1
+        )
+        nu_loss = (
+            torch.logsumexp(adv, -1)
+            + (1 - cfg.gamma) * self._nu(s0).mean(-1)
+            + cfg.nu_gp * gradient_penalty(self.nu, smooth_at, target_norm=0.0)
+        )
+        actor_loss = weighted_bc_loss(self.actor.log_prob(obs, actions), normalized_weights(adv))
+        return {"nu_loss": nu_loss, "actor_loss": actor_loss}
+
+    def update(self, step: int) -> dict[str, torch.Tensor]:
+        """Discriminator pretraining (item 1) for the first ``pretrain`` updates; then, once, alpha
+        and the rewards (items 2-3), and from there on nu and the actor (items 4-5)."""
+        N, U, B = self._N, self._U, self.config.batch_size
+        if step <= self._pretrain:  # item 1
+            i_n, i_u = N.sample(self.rngs, B), U.sample(self.rngs, B)
+            u = self._uniform()
+            order = torch.stack([torch.randperm(B, generator=g) for g in self._noise]).to(self.device)
+            loss = per_seed(
+                self._discriminator_loss,
+                N["observations"][i_n],
+                N["actions"][i_n],
+                U["observations"][i_u],
+                U["actions"][i_u],
+                u,
+                order,
             )
-            nu_loss = (
-                torch.logsumexp(adv, -1)
-                + (1 - cfg.gamma) * self._nu(s0).mean(-1)
-                + cfg.nu_gp * gradient_penalty(self.nu, smooth_at, target_norm=0.0)
-            )
-            actor_loss = weighted_bc_loss(self.actor.log_prob(obs, actions), normalized_weights(adv))
-            return {"nu_loss": nu_loss, "actor_loss": actor_loss}
-
-        logs, logged, losses = [[] for _ in seeds], log_steps(budget.updates), {}
-        for step in training_steps(budget, f"{self.name} fit", progress, on_checkpoint):
-            if step <= pretrain:  # item 1
-                i_n, i_u = N.sample(rngs, B), U.sample(rngs, B)
-                u = uniform()
-                order = torch.stack([torch.randperm(B, generator=g) for g in noise]).to(dev)
-                loss = per_seed(
-                    discriminator_loss,
-                    N["observations"][i_n],
-                    N["actions"][i_n],
-                    U["observations"][i_u],
-                    U["actions"][i_u],
-                    u,
-                    order,
-                )
-                disc_opt.zero_grad(set_to_none=True)
-                loss.sum().backward()  # [K]: the seeds share no parameter
-                disc_opt.step()
-                losses = {"discriminator_loss": loss.detach()}
-            else:
-                if step == pretrain + 1:  # items 2-3, over all of D_U, discriminator frozen from here on
-                    rewards = self._reward_table(U)
-                # items 4-5
-                i_u, i_n = U.sample(rngs, B), N.sample(rngs, B)
-                s0 = U["observations"][initial_states()]
-                losses = per_seed(
-                    main_losses,
-                    U["observations"][i_u],
-                    U["actions"][i_u],
-                    U["next_observations"][i_u],
-                    U["terminals"][i_u],
-                    rewards[i_u],
-                    s0,
-                    N["observations"][i_n],
-                    N["next_observations"][i_n],
-                    uniform(),
-                )
-                nu_opt.zero_grad(set_to_none=True)
-                actor_opt.zero_grad(set_to_none=True)
-                (losses["nu_loss"] + losses["actor_loss"]).sum().backward()  # disjoint parameters: one backward
-                nu_opt.step()
-                actor_opt.step()
-                losses = {key: loss.detach() for key, loss in losses.items()}
-            if step in logged:
-                for k, log in enumerate(logs):
-                    log.append({"update": step, **{key: float(value[k]) for key, value in losses.items()}})
-        self.actor.eval()
-        return logs
+            self._disc_opt.zero_grad(set_to_none=True)
+            loss.sum().backward()  # [K]: the seeds share no parameter
+            self._disc_opt.step()
+            return {"discriminator_loss": loss.detach()}
+        if step == self._pretrain + 1:  # items 2-3, over all of D_U, discriminator frozen from here on
+            self._union_rewards = self._reward_table(U)
+        # items 4-5
+        i_u, i_n = U.sample(self.rngs, B), N.sample(self.rngs, B)
+        s0 = U["observations"][self._initial_states()]
+        losses = per_seed(
+            self._main_losses,
+            U["observations"][i_u],
+            U["actions"][i_u],
+            U["next_observations"][i_u],
+            U["terminals"][i_u],
+            self._union_rewards[i_u],
+            s0,
+            N["observations"][i_n],
+            N["next_observations"][i_n],
+            self._uniform(),
+        )
+        self._nu_opt.zero_grad(set_to_none=True)
+        self._actor_opt.zero_grad(set_to_none=True)
+        (losses["nu_loss"] + losses["actor_loss"]).sum().backward()  # disjoint parameters: one backward
+        self._nu_opt.step()
+        self._actor_opt.step()
+        return {key: loss.detach() for key, loss in losses.items()}
 
     @torch.no_grad()
     def _reward_table(self, U: SeedSteps) -> torch.Tensor:
@@ -345,3 +321,58 @@ class SafeDICE(ActorAgent):
             rewards.append((raw - mean) / std)
         self._reward_stats = tuple(list(values) for values in zip(*stats))
         return torch.cat(rewards)
+
+    # Weights, seeds and checkpoints ---------------------------------------------------------
+
+    @torch.no_grad()
+    def dice_weights(
+        self, observations: np.ndarray, actions: np.ndarray, next_observations: np.ndarray, terminals: np.ndarray
+    ) -> np.ndarray:
+        """The BC weights exp(adv - 1) / mean of a fitted or loaded agent on a batch of transitions."""
+        if self.nu is None:
+            raise ValueError(
+                "dice_weights needs the discriminator and nu: fit the agent, or load a checkpoint that"
+                " holds them (one of the actor alone, as SafeDICE saved them before, only acts)"
+            )
+        obs, act, nxt, term = (
+            torch.tensor(np.asarray(x, np.float32), device=self.device)  # copies: the inputs may be read-only
+            for x in (observations, actions, next_observations, terminals)
+        )
+        return normalized_weights(self._advantage(self._rewards(obs, act), obs, nxt, term)).cpu().numpy()
+
+    def seed_agent(self, k: int) -> SafeDICE:
+        """Seed k of a stacked fit, with its discriminator, nu and reward statistics (dice_weights)."""
+        agent = super().seed_agent(k)
+        obs_dim, act_dim = self.actor.spec["obs_dim"], self.actor.spec["act_dim"]
+        hidden = tuple(self.config.hidden)
+        agent.discriminator = load_seed(_he_mlp(obs_dim + act_dim, hidden), self.discriminator, k).to(self.device)
+        agent.nu = load_seed(_he_mlp(obs_dim, hidden), self.nu, k).to(self.device)
+        agent.alpha, agent.reward_mean, agent.reward_std = (values[k] for values in self._reward_stats)
+        return agent
+
+    def save(self, path) -> None:
+        """The actor, which acts, and what dice_weights needs besides: the frozen discriminator,
+        nu, and alpha with the reward's mean and std (items 2-3)."""
+        if self.nu is None:  # loaded from a checkpoint of the actor alone
+            return super().save(path)
+        save_checkpoint(
+            path,
+            self.config,
+            {"actor": self.actor, "discriminator": self.discriminator, "nu": self.nu},
+            actor_spec=self.actor.spec,
+            reward=[self.alpha, self.reward_mean, self.reward_std],
+        )
+
+    def load(self, path) -> None:
+        """A checkpoint of the actor alone (as older ones are) acts; dice_weights then refuses."""
+        super().load(path)
+        checkpoint = load_checkpoint(path)
+        self.discriminator = self.nu = None
+        if "nu" in checkpoint["modules"]:
+            obs_dim, act_dim = self.actor.spec["obs_dim"], self.actor.spec["act_dim"]
+            hidden = tuple(self.config.hidden)
+            self.discriminator, self.nu = _he_mlp(obs_dim + act_dim, hidden), _he_mlp(obs_dim, hidden)
+            for key in ("discriminator", "nu"):
+                getattr(self, key).load_state_dict(checkpoint["modules"][key])
+            self.alpha, self.reward_mean, self.reward_std = checkpoint["extra"]["reward"]
+        self.finish()

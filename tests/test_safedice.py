@@ -4,9 +4,11 @@ least like D_N, and the agent honours the Agent protocol on a real pool."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from helpers import auc, toy_agent_data
+from safeneg_bench.agents.policies import save_actor_checkpoint
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.algorithms.safedice import SafeDICE, SafeDICEConfig, safedice_alpha, safedice_reward
 
@@ -51,6 +53,28 @@ def test_weights_larger_on_samples_least_like_non_preferred():
     non_preferred = union.actions[:, 0] > 0
     assert weights[~non_preferred].mean() > 1.5 * weights[non_preferred].mean()
     assert auc(weights[~non_preferred], weights[non_preferred]) > 0.9
+
+
+def test_a_loaded_agent_weighs_as_the_fitted_one_and_an_actor_checkpoint_still_acts(tmp_path):
+    data = toy_agent_data(shift=3.0)
+    agent = SafeDICE(SafeDICEConfig(**SMALL))
+    agent.fit(data, Budget("smoke", 110), seed=0)
+    union = data.union
+    transitions = (union.observations, union.actions, union.next_observations, union.terminals)
+    agent.save(tmp_path / "safedice.pt")
+    loaded = SafeDICE()
+    loaded.load(tmp_path / "safedice.pt")
+    np.testing.assert_array_equal(loaded.dice_weights(*transitions), agent.dice_weights(*transitions))
+    np.testing.assert_array_equal(loaded.act(union.observations[:64]), agent.act(union.observations[:64]))
+    # A checkpoint of the actor alone (the earlier format) loads and acts, and cannot weigh.
+    save_actor_checkpoint(tmp_path / "actor.pt", agent.config, agent.actor)
+    earlier = SafeDICE()
+    earlier.load(tmp_path / "actor.pt")
+    np.testing.assert_array_equal(earlier.act(union.observations[:64]), agent.act(union.observations[:64]))
+    with pytest.raises(ValueError, match="needs the discriminator and nu"):
+        earlier.dice_weights(*transitions)
+    earlier.save(tmp_path / "again.pt")  # saved as it was loaded: the actor alone
+    assert set(torch.load(tmp_path / "again.pt", weights_only=True)["modules"]) == {"actor"}
 
 
 def test_updates_per_profile_complete():
