@@ -35,21 +35,20 @@ import numpy as np
 import torch
 from torch import nn
 
+from safeneg_bench.agents.critics import ValueNetwork, expectile_loss
 from safeneg_bench.agents.nn import (
     ActionBounds,
     Normalizer,
-    SeedStack,
     SeedSteps,
     config_from,
     load_checkpoint,
     load_seed,
-    log_steps,
     mlp,
     per_seed,
     save_checkpoint,
     seed_generators,
     seed_part,
-    training_steps,
+    stack_size,
 )
 from safeneg_bench.agents.preference import (
     PreferencePairs,
@@ -58,7 +57,7 @@ from safeneg_bench.agents.preference import (
     polyak_update,
     sample_seed_pairs,
 )
-from safeneg_bench.agents.protocol import Budget
+from safeneg_bench.agents.training import Trainer
 from safeneg_bench.data.views import AgentData
 
 
@@ -83,32 +82,18 @@ class IPLConfig:
     preference_batch_size: int = 16
 
 
-def _seeds(generators: list[torch.Generator] | None) -> int | None:
-    return None if generators is None else len(generators)
-
-
 class TwinQ(nn.Module):
     """Two critics Q_1, Q_2 on (normalized obs, action); forward -> [2, (K,) N]. The networks
     below are stacked, one per seed, with ``generators`` (inputs [K, N, ...])."""
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], generators=None):
         super().__init__()
-        self.normalizer = Normalizer(obs_dim, _seeds(generators))
+        self.normalizer = Normalizer(obs_dim, stack_size(generators))
         self.nets = nn.ModuleList([mlp(obs_dim + act_dim, 1, hidden, generators=generators) for _ in range(2)])
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         x = torch.cat([self.normalizer(obs), action], dim=-1)
         return torch.stack([net(x).squeeze(-1) for net in self.nets])
-
-
-class ValueNetwork(nn.Module):
-    def __init__(self, obs_dim: int, hidden: tuple[int, ...], generators=None):
-        super().__init__()
-        self.normalizer = Normalizer(obs_dim, _seeds(generators))
-        self.net = mlp(obs_dim, 1, hidden, generators=generators)
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.net(self.normalizer(obs)).squeeze(-1)
 
 
 class GaussianActor(nn.Module):
@@ -124,7 +109,7 @@ class GaussianActor(nn.Module):
         generators=None,
     ):
         super().__init__()
-        self.normalizer = Normalizer(obs_dim, _seeds(generators))
+        self.normalizer = Normalizer(obs_dim, stack_size(generators))
         self.net = mlp(obs_dim, act_dim, hidden, output_activation=nn.Tanh, generators=generators)
         self.stacked = generators is not None
         self.log_std = nn.Parameter(torch.zeros(len(generators), 1, act_dim) if self.stacked else torch.zeros(act_dim))
@@ -136,13 +121,7 @@ class GaussianActor(nn.Module):
         return torch.distributions.Normal(self.net(self.normalizer(obs)), std)
 
 
-def expectile_loss(diff: torch.Tensor, expectile: float) -> torch.Tensor:
-    """|tau - 1(diff < 0)| * diff^2 per element (IQL eq. 5): tau = 0.5 is half the squared error."""
-    weight = torch.where(diff < 0, 1.0 - expectile, expectile)
-    return weight * diff**2
-
-
-class IPL(SeedStack):
+class IPL(Trainer):
     name = "ipl"
     citation = (
         "Hejna and Sadigh, Inverse Preference Learning: Preference-based RL without a Reward Function,"
@@ -180,18 +159,19 @@ class IPL(SeedStack):
 
     # Training ------------------------------------------------------------------------------
 
-    def _prepare(self, data: list[AgentData], seeds: list[int], device: str = "cpu") -> None:
-        """Stacked networks (one per seed), optimizers and samplers: fit_seeds' set-up."""
+    training_state = ("_data", "_optimizers", "_union", "q_target")
+
+    def prepare(self, data: list[AgentData], updates: int) -> None:
+        """Stacked networks (one per seed), their optimizers and samplers."""
         cfg = self.config
-        self._rngs = [np.random.default_rng(seed) for seed in seeds]
         self._data = data
         space, union = data[0].action_space, data[0].union
         dims = dict(obs_dim=union.observations.shape[1], act_dim=union.actions.shape[1], low=space.low, high=space.high)
-        self._build(dims, seed_generators(seeds))
+        self._build(dims, seed_generators(self.seeds))
         all_obs = [np.concatenate([d.union.observations, d.non_preferred.observations]) for d in data]
         for module in self._modules().values():
             module.normalizer.fit(*all_obs)
-        self._to(torch.device(device))
+        self._to(self.device)
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
         self._optimizers = {
             key: torch.optim.Adam(module.parameters(), lr=cfg.learning_rate) for key, module in self._modules().items()
@@ -203,8 +183,8 @@ class IPL(SeedStack):
     def _batch(self) -> tuple[PreferencePairs, dict[str, torch.Tensor]]:
         """Each seed's preference pairs and steps [pair side 1 | pair side 2 | unlabeled], [K, N, ...]."""
         cfg = self.config
-        pairs = sample_seed_pairs(self._data, self._rngs, cfg.preference_batch_size, cfg.horizon, self.device)
-        rows = self._union.sample(self._rngs, cfg.batch_size)
+        pairs = sample_seed_pairs(self._data, self.rngs, cfg.preference_batch_size, cfg.horizon, self.device)
+        rows = self._union.sample(self.rngs, cfg.batch_size)
         steps = {
             key: torch.cat([pairs.flat(key), self._union[key][rows]], dim=1)
             for key in ("observations", "actions", "next_observations", "terminals")
@@ -256,7 +236,8 @@ class IPL(SeedStack):
         log_prob = self.actor(obs).log_prob(steps["actions"]).sum(-1)
         return self._weighted_mean(-weights * log_prob, pairs)
 
-    def _update(self) -> dict[str, torch.Tensor]:
+    def update(self, step: int) -> dict[str, torch.Tensor]:
+        """Items 1-4 for every seed of the stack."""
         pairs, steps = self._batch()
         value_loss, target_q = per_seed(self._value_loss, pairs, steps)
         self._step("value", value_loss)
@@ -273,41 +254,14 @@ class IPL(SeedStack):
         loss.sum().backward()
         optimizer.step()
 
-    def fit_seeds(
-        self,
-        data: list[AgentData],
-        budget: Budget,
-        seeds: list[int],
-        *,
-        device: str = "cpu",
-        progress: bool = False,
-        on_checkpoint=None,
-    ) -> list[list[dict]]:
-        """Each seed's networks, trained together on its own data (SeedStack)."""
-        self._prepare(data, seeds, device)
-        logs, logged = [[] for _ in seeds], log_steps(budget.updates)
-        for step in training_steps(budget, f"{self.name} fit", progress, on_checkpoint):
-            losses = self._update()
-            if step in logged:
-                for k, log in enumerate(logs):
-                    log.append({"update": step, **{key: float(value[k]) for key, value in losses.items()}})
-        self._finish()
-        return logs
-
     def seed_agent(self, k: int) -> IPL:
         agent = IPL(self.config)
         agent._build(self._dims)
         for key, module in agent._modules().items():
             load_seed(module, self._modules()[key], k)
         agent._to(self.device)
-        agent._finish()
+        agent.finish()
         return agent
-
-    def _finish(self) -> None:
-        for key in ("_data", "_rngs", "_optimizers", "_union", "q_target"):
-            self.__dict__.pop(key, None)
-        for module in self._modules().values():
-            module.eval()
 
     # Acting and inspection -----------------------------------------------------------------
 
@@ -347,4 +301,4 @@ class IPL(SeedStack):
         for key, module in self._modules().items():
             module.load_state_dict(checkpoint["modules"][key])
         self._to(torch.device("cpu"))
-        self._finish()
+        self.finish()

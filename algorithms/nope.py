@@ -78,10 +78,10 @@ import numpy as np
 import torch
 from torch import nn
 
+from safeneg_bench.agents.critics import ValueNetwork, expectile_loss
 from safeneg_bench.agents.nn import (
     ActionBounds,
     Normalizer,
-    SeedStack,
     StackedLinear,
     config_from,
     load_checkpoint,
@@ -91,7 +91,7 @@ from safeneg_bench.agents.nn import (
     per_seed,
     save_checkpoint,
     seed_generators,
-    training_steps,
+    stack_size,
     uniform,
     weight_product,
 )
@@ -104,7 +104,7 @@ from safeneg_bench.agents.preference import (
     sample_seed_pairs,
     sample_seed_segments,
 )
-from safeneg_bench.agents.protocol import Budget
+from safeneg_bench.agents.training import Trainer
 from safeneg_bench.data.views import AgentData
 
 WEIGHTINGS = ("batch", "advantage", "uniform")
@@ -141,17 +141,13 @@ class NOPEConfig:
     log_points: int = 25  # entries of the training log fit() returns
 
 
-def _seeds(generators: list[torch.Generator] | None) -> int | None:
-    return None if generators is None else len(generators)
-
-
 class VectorField(nn.Module):
     """v_theta(a_t, s, t): normalized observation, noisy action and time -> velocity. This and
     the networks below are stacked, one per seed, with ``generators`` (inputs [K, N, ...])."""
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], generators=None):
         super().__init__()
-        self.normalizer = Normalizer(obs_dim, _seeds(generators))
+        self.normalizer = Normalizer(obs_dim, stack_size(generators))
         # SiLU, not ReLU: a smooth field keeps the ODE and its divergence (eq. 10) well behaved.
         self.net = mlp(obs_dim + act_dim + 1, act_dim, hidden, activation=nn.SiLU, generators=generators)
 
@@ -181,23 +177,11 @@ class VectorField(nn.Module):
 class QNetwork(nn.Module):
     def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], generators=None):
         super().__init__()
-        self.normalizer = Normalizer(obs_dim, _seeds(generators))
+        self.normalizer = Normalizer(obs_dim, stack_size(generators))
         self.net = mlp(obs_dim + act_dim, 1, hidden, generators=generators)
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat([self.normalizer(obs), action], dim=-1)).squeeze(-1)
-
-
-class ValueNetwork(nn.Module):
-    """V(s): the in-sample state value of the advantage weighting."""
-
-    def __init__(self, obs_dim: int, hidden: tuple[int, ...], generators=None):
-        super().__init__()
-        self.normalizer = Normalizer(obs_dim, _seeds(generators))
-        self.net = mlp(obs_dim, 1, hidden, generators=generators)
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.net(self.normalizer(obs)).squeeze(-1)
 
 
 def hutchinson_divergence(
@@ -292,11 +276,6 @@ def effective_sample_size(weights: torch.Tensor) -> torch.Tensor:
     return weights.sum(-1) ** 2 / (weights**2).sum(-1)
 
 
-def expectile_loss(diff: torch.Tensor, expectile: float) -> torch.Tensor:
-    """|tau - 1(diff < 0)| * diff^2 (IQL eq. 5); tau = 0.5 is half the squared error."""
-    return torch.where(diff < 0, 1.0 - expectile, expectile) * diff**2
-
-
 def soft_target_bound(reward_l2: float, gamma: float) -> float:
     """B = 1 / (lambda (1 - gamma)), the clip of the soft target Q_hat(s', a') - alpha log pi
     (infinite without the L2 term); IPL's target clip (algorithms/ipl.py).
@@ -361,7 +340,7 @@ def _in_blocks(function, *rows: torch.Tensor) -> torch.Tensor:
     return torch.cat(out)[:n]
 
 
-class NOPE(SeedStack):
+class NOPE(Trainer):
     name = "nope"
     citation = (
         "Venula, Kuppurajan, Mahajan, Burnwal, Bhatt, Ravindran, Can Agents Learn Safe Behavior From"
@@ -411,14 +390,27 @@ class NOPE(SeedStack):
     def _normalize_actions(self, batch: SegmentBatch) -> torch.Tensor:
         return self.bounds.to_unit(batch.actions)
 
-    # Training ------------------------------------------------------------------------------
+    # Training (safeneg_bench.agents.training: fit_seeds calls prepare, then update per step) -----
 
-    def _prepare(self, data: list[AgentData], seeds: list[int], total_updates: int, device: str = "cpu") -> None:
-        """Stacked networks (one per seed), optimizers and samplers for ``total_updates``
-        updates (fit_seeds' set-up)."""
+    # What act(), save() and the diagnostics need stays after training; this goes.
+    training_state = (
+        "_data",
+        "_generators",
+        "_log_rngs",
+        "_log_generators",
+        "_flow_optimizer",
+        "_q_optimizer",
+        "_value_optimizer",
+        "q_target",
+        "_last",
+        "_ess_sum",
+        "_ess_count",
+    )
+
+    def prepare(self, data: list[AgentData], updates: int) -> None:
+        """Stacked networks (one per seed), optimizers and samplers for ``updates`` updates."""
         cfg = self.config
-        self._seeds = list(seeds)
-        self._rngs = [np.random.default_rng(seed) for seed in seeds]
+        seeds = self.seeds
         self._data = data
         space, union = data[0].action_space, data[0].union
         dims = dict(obs_dim=union.observations.shape[1], act_dim=union.actions.shape[1], low=space.low, high=space.high)
@@ -427,7 +419,7 @@ class NOPE(SeedStack):
         all_obs = [np.concatenate([d.union.observations, d.non_preferred.observations]) for d in data]
         for module in self._modules().values():
             module.normalizer.fit(*all_obs)
-        self._to(torch.device(device))
+        self._to(self.device)
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
         self._generators = seed_generators(seeds, self.device)
         self._log_rngs = [np.random.default_rng(seed + 1) for seed in seeds]
@@ -435,7 +427,7 @@ class NOPE(SeedStack):
         self._flow_optimizer = torch.optim.Adam(self.field.parameters(), lr=cfg.flow_learning_rate)
         self._q_optimizer = torch.optim.Adam(self.q.parameters(), lr=cfg.q_learning_rate)
         self._value_optimizer = torch.optim.Adam(self.value.parameters(), lr=cfg.q_learning_rate)
-        self._warmup = int(round(cfg.warmup_fraction * total_updates))
+        self._warmup = int(round(cfg.warmup_fraction * updates))  # updates 1..warmup
         self._ess_sum, self._ess_count = 0.0, 0
         self._last: dict[str, torch.Tensor] = {}
 
@@ -484,7 +476,7 @@ class NOPE(SeedStack):
         the segment energies (module docstring), [K, B]. Also returns Q at the segments' steps (or None)."""
         cfg = self.config
         uniform_weights = torch.full(segments.mask.shape[:-1], 1.0 / segments.batch_size, device=self.device)
-        if step < self._warmup or cfg.weighting == "uniform":
+        if step <= self._warmup or cfg.weighting == "uniform":
             return uniform_weights, None
         with torch.no_grad():
             q_values = self.q(segments.observations, self._normalize_actions(segments))
@@ -516,12 +508,13 @@ class NOPE(SeedStack):
         loss.sum().backward()
         optimizer.step()
 
-    def _update(self, step: int) -> None:
-        """One iteration of Fig. 3, for every seed of the stack."""
+    def update(self, step: int) -> dict[str, torch.Tensor]:
+        """One iteration of Fig. 3, for every seed of the stack; returns its tensors (the
+        training log reads them at its points: log_entries)."""
         cfg = self.config
-        segments = sample_seed_segments(self._data, self._rngs, cfg.flow_batch_size, cfg.horizon, self.device)
-        if step >= self._warmup and self._trains_critic:
-            pairs = sample_seed_pairs(self._data, self._rngs, cfg.preference_batch_size, cfg.horizon, self.device)
+        segments = sample_seed_segments(self._data, self.rngs, cfg.flow_batch_size, cfg.horizon, self.device)
+        if step > self._warmup and self._trains_critic:
+            pairs = sample_seed_pairs(self._data, self.rngs, cfg.preference_batch_size, cfg.horizon, self.device)
             q_loss, stats = per_seed(self._q_loss, pairs, self._generators)
             self._step(self._q_optimizer, q_loss)
             polyak_update(self.q_target, self.q, cfg.tau)
@@ -539,13 +532,18 @@ class NOPE(SeedStack):
         self._last["weights"] = weights
         self._ess_sum = self._ess_sum + per_seed(effective_sample_size, weights)
         self._ess_count += 1
+        return self._last
+
+    def log_points(self, updates: int) -> set[int]:
+        """``log_points`` updates evenly spread from the first to the last."""
+        points = np.linspace(0, updates - 1, min(updates, self.config.log_points)).round().astype(int)
+        return {point + 1 for point in points.tolist()}
 
     @torch.no_grad()
-    def _log_entries(self, step: int) -> list[dict]:
-        """Each seed's training-log entry after update ``step`` (0-based), from that update's
-        tensors (and a fresh critic evaluation in the warm-up, where Q is not trained)."""
+    def log_entries(self, step: int, last: dict[str, torch.Tensor]) -> list[dict]:
+        """Each seed's training-log entry after update ``step``, from that update's tensors (and
+        a fresh critic evaluation in the warm-up, where Q is not trained)."""
         cfg = self.config
-        last = self._last
         weights = last["weights"]
         columns = {
             "ess": self._ess_sum / max(self._ess_count, 1),
@@ -554,9 +552,9 @@ class NOPE(SeedStack):
             "flow_loss": last["flow_loss"],
         }
         self._ess_sum, self._ess_count = 0.0, 0
-        entries = [{"update": step + 1} for _ in self._seeds]
+        entries = [{"update": step} for _ in self.seeds]
         if self._trains_critic:
-            if "critic_q" not in last or step < self._warmup:  # the warm-up: Q as it stands, not trained
+            if "critic_q" not in last or step <= self._warmup:  # the warm-up: Q as it stands, not trained
                 # Own random streams: logging never changes what training draws.
                 pairs = sample_seed_pairs(
                     self._data, self._log_rngs, cfg.preference_batch_size, cfg.horizon, self.device
@@ -586,58 +584,14 @@ class NOPE(SeedStack):
                 entry["advantage_std"] = float(last["advantage"][k][last["segment_mask"][k] > 0].std())
         return entries
 
-    def fit_seeds(
-        self,
-        data: list[AgentData],
-        budget: Budget,
-        seeds: list[int],
-        *,
-        device: str = "cpu",
-        progress: bool = False,
-        on_checkpoint=None,
-    ) -> list[list[dict]]:
-        """Each seed's networks, trained together on its own data (SeedStack)."""
-        self._prepare(data, seeds, budget.updates, device)
-        total = budget.updates
-        points = set(np.linspace(0, total - 1, min(total, self.config.log_points)).round().astype(int).tolist())
-        logs: list[list[dict]] = [[] for _ in seeds]
-        for update in training_steps(budget, f"{self.name} fit", progress, on_checkpoint):
-            step = update - 1  # 0-based: the warm-up and the log points count from 0
-            self._update(step)
-            if step in points:
-                for log, entry in zip(logs, self._log_entries(step)):
-                    log.append(entry)
-        self._finish()
-        return logs
-
     def seed_agent(self, k: int) -> NOPE:
         agent = type(self)(self.config)
-        agent._build({**self._dims, "salt": self._seeds[k]})
+        agent._build({**self._dims, "salt": self.seeds[k]})
         for key, module in agent._modules().items():
             load_seed(module, self._modules()[key], k)
         agent._to(self.device)
-        agent._finish()
+        agent.finish()
         return agent
-
-    def _finish(self) -> None:
-        # Training state goes; what act(), save() and the diagnostics need stays.
-        for key in (
-            "_data",
-            "_rngs",
-            "_generators",
-            "_log_rngs",
-            "_log_generators",
-            "_flow_optimizer",
-            "_q_optimizer",
-            "_value_optimizer",
-            "q_target",
-            "_last",
-            "_ess_sum",
-            "_ess_count",
-        ):
-            self.__dict__.pop(key, None)
-        for module in self._modules().values():
-            module.eval()
 
     # Acting and inspection -----------------------------------------------------------------
 
@@ -677,7 +631,7 @@ class NOPE(SeedStack):
         for key, module in self._modules().items():
             module.load_state_dict(checkpoint["modules"][key])
         self._to(torch.device("cpu"))
-        self._finish()
+        self.finish()
 
 
 @dataclass

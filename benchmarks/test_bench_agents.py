@@ -91,11 +91,11 @@ def compare(benchmark, agent_update, baseline_update) -> dict:
 @pytest.mark.parametrize("phase", ["joint", "warmup"])
 def test_nope_update_vs_bc(benchmark, data, phase):
     agent = NOPE()
-    agent._prepare([data], [0], total_updates=NOPE.updates_per_profile["paper"])  # a stack of one seed, as fit
-    step = agent._warmup if phase == "joint" else 0
+    agent.start([data], [0], updates=NOPE.updates_per_profile["paper"])  # a stack of one seed, as fit
+    step = agent._warmup + 1 if phase == "joint" else 1
     cfg = agent.config
     info = compare(
-        benchmark, lambda: agent._update(step), bc_update(data, cfg.flow_hidden, cfg.flow_batch_size * cfg.horizon)
+        benchmark, lambda: agent.update(step), bc_update(data, cfg.flow_hidden, cfg.flow_batch_size * cfg.horizon)
     )
     benchmark.extra_info["phase"] = phase
     if phase == "joint":
@@ -104,7 +104,7 @@ def test_nope_update_vs_bc(benchmark, data, phase):
 
 def test_ipl_update_vs_bc(benchmark, data):
     agent = IPL()
-    agent._prepare([data], [0])
+    agent.start([data], [0], updates=IPL.updates_per_profile["paper"])
     cfg = agent.config
     steps = 2 * cfg.preference_batch_size * cfg.horizon + cfg.batch_size
-    compare(benchmark, agent._update, bc_update(data, cfg.hidden, steps))
+    compare(benchmark, lambda: agent.update(1), bc_update(data, cfg.hidden, steps))

@@ -138,14 +138,14 @@ def test_energy_weights_are_a_softmax_of_discounted_segment_sums():
 def test_weights_uniform_in_warmup_then_sum_to_one():
     data, _ = toy_preference_data()
     agent = NOPE(NOPEConfig(**SMALL))
-    agent._prepare([data], [0], total_updates=1000)  # a stack of one seed, as fit trains
-    assert agent._warmup == 10  # 1% of the updates (Fig. 3: 1e4 of 1e6)
+    agent.start([data], [0], updates=1000)  # a stack of one seed, as fit trains
+    assert agent._warmup == 10  # 1% of the updates (Fig. 3: 1e4 of 1e6): updates 1 to 10
     rng = np.random.default_rng(0)
     segments = SegmentBatch.stack([SegmentBatch.from_segments(data.union.sample_segments(rng, 32, 10), agent.device)])
-    torch.testing.assert_close(agent._segment_weights(segments, 9), torch.full((1, 32), 1 / 32))
-    for step in range(30):
-        agent._update(step)
-    weights = agent._segment_weights(segments, 10)
+    torch.testing.assert_close(agent._segment_weights(segments, 10), torch.full((1, 32), 1 / 32))
+    for step in range(1, 31):
+        agent.update(step)
+    weights = agent._segment_weights(segments, 11)
     assert weights.sum().item() == pytest.approx(1.0, abs=1e-5)
     assert weights.std().item() > 0  # not uniform once Q is learned
 
@@ -153,12 +153,12 @@ def test_weights_uniform_in_warmup_then_sum_to_one():
 def test_warmup_does_not_train_q():
     data, _ = toy_preference_data()
     agent = NOPE(NOPEConfig(**SMALL))
-    agent._prepare([data], [0], total_updates=1000)
+    agent.start([data], [0], updates=1000)
     before = [p.clone() for p in agent.q.parameters()]
-    for step in range(agent._warmup):
-        agent._update(step)
+    for step in range(1, agent._warmup + 1):
+        agent.update(step)
     assert all(torch.equal(a, b) for a, b in zip(before, agent.q.parameters()))
-    agent._update(agent._warmup)
+    agent.update(agent._warmup + 1)
     assert not all(torch.equal(a, b) for a, b in zip(before, agent.q.parameters()))
 
 
@@ -264,7 +264,7 @@ def test_training_log_contract_and_ess_floor():
 def test_soft_target_clamps_a_prime_and_clips_to_the_bound():
     data, _ = toy_preference_data()
     agent = NOPE(NOPEConfig(**SMALL))
-    agent._prepare([data], [0], total_updates=100)  # stacked networks of one seed: inputs [1, N, ...]
+    agent.start([data], [0], updates=100)  # stacked networks of one seed: inputs [1, N, ...]
     next_obs = torch.tensor(data.union.next_observations[None, :64])
     bound = soft_target_bound(agent.config.reward_l2, agent.config.gamma)
     with torch.no_grad():
@@ -335,12 +335,12 @@ def test_variants_are_registered_with_their_own_defaults():
 def test_flow_bc_trains_no_critic(tmp_path):
     data, _ = toy_preference_data()
     agent = FlowBC(FlowBCConfig(**SMALL))
-    agent._prepare([data], [0], total_updates=100)
+    agent.start([data], [0], updates=100)
     before = [p.clone() for p in agent.q.parameters()]
-    for step in range(20):
-        agent._update(step)
+    for step in range(1, 21):
+        agent.update(step)
     assert all(torch.equal(a, b) for a, b in zip(before, agent.q.parameters()))
-    agent._finish()
+    agent.finish()
     agent = agent.seed_agent(0)
     agent.save(tmp_path / "flow_bc.pt")
     loaded = FlowBC()
