@@ -2,8 +2,6 @@
 
 An agent subclasses :class:`Trainer` and writes its set-up and its update:
 
-.. code-block:: python
-
     class MyAgent(Trainer):
         training_state = ("_optimizer", "_steps")  # what prepare adds that acting does not need
 
