@@ -246,3 +246,25 @@ def test_a_cost_limited_run_on_the_native_vector_env_ends_episodes_and_prices_co
     normalized = np.clip((obs - exported.obs_mean) / exported.obs_std, -exported.clip_obs, exported.clip_obs)
     expected, _ = model.predict(normalized.astype(np.float32), deterministic=True)
     np.testing.assert_allclose(np.stack([exported(o) for o in obs]), np.clip(expected, -1, 1), atol=1e-5)
+
+
+def test_the_data_card_names_each_behaviour_policy_and_measures_held_speed(tmp_path):
+    from safeneg_bench.data.sources import get_source
+    from safeneg_bench.evaluation.traces import replay_pool
+    from safeneg_bench.leaderboard.cards import behaviour_lines, behaviours, held_speed, write_card
+
+    pool = record_episodes(get_task("swimmer-velocity"), get_source("zoo"), 4, seed=0, num_envs=2)
+    names = behaviours(pool)  # drawn again from the recipe: the checkpoints the episodes came from
+    runs = {e["run"] for e in zoo.entries("swimmer-velocity")}
+    assert len(names) == 4 and all(name.rsplit(" ", 1)[0] in runs and name.endswith("k") for name in names)
+    rows = behaviour_lines(pool, names)[2:]
+    assert sum(int(row.split("|")[2]) for row in rows) == 4 and len(rows) == len(set(names))
+    held = held_speed(pool, indices=[0, 1])
+    traces = replay_pool(pool, [0, 1])
+    firsts = [trace.speed[trace.steps <= 500].mean() for trace in traces]
+    seconds = [trace.speed[trace.steps > 500].mean() for trace in traces]
+    assert held["replayed"] == 2 and np.isclose(held["first_half"], np.mean(firsts))
+    assert np.isclose(held["second_half"], np.mean(seconds))
+    assert held["held"] == np.mean([b >= 0.5 * a for a, b in zip(firsts, seconds)])
+    text = write_card(pool, tmp_path)[1].read_text()
+    assert "| behaviour policy | trajectories | preferred |" in text and names[0] in text

@@ -143,15 +143,15 @@ def behaviour_lines(pool: TrajectoryPool, names: list[str | None]) -> list[str]:
 HELD_SPEED_SAMPLE = 200  # preferred trajectories replayed for the speed statistic, at most
 
 
-def held_speed(pool: TrajectoryPool, sample: int = HELD_SPEED_SAMPLE) -> dict | None:
-    """Whether the preferred trajectories of a velocity task hold their speed: their mean forward
-    speed over the second half of the episode (steps 500-1000) against the first (0-500), from up
-    to ``sample`` of them replayed (spread evenly over the pool's order). None on navigation tasks
-    or without preferred trajectories; ValueError when they cannot be replayed."""
-    preferred = np.flatnonzero(pool.preferred)
-    if pool.spec.kind != "velocity" or not len(preferred):
+def held_speed(pool: TrajectoryPool, indices=None, sample: int = HELD_SPEED_SAMPLE) -> dict | None:
+    """Whether trajectories of a velocity task (default: the preferred ones) hold their speed:
+    their mean forward speed over the second half of the episode (steps 500-1000) against the
+    first (0-500), from up to ``sample`` of them replayed (spread evenly over the pool's order).
+    None on navigation tasks or without trajectories; ValueError when they cannot be replayed."""
+    chosen = np.flatnonzero(pool.preferred) if indices is None else np.asarray(indices)
+    if pool.spec.kind != "velocity" or not len(chosen):
         return None
-    picks = preferred[np.unique(np.linspace(0, len(preferred) - 1, min(sample, len(preferred))).round().astype(int))]
+    picks = chosen[np.unique(np.linspace(0, len(chosen) - 1, min(sample, len(chosen))).round().astype(int))]
     half = pool.spec.episode_length // 2
     firsts, seconds = [], []
     for trace in replay_pool(pool, picks):
