@@ -55,6 +55,11 @@ class RunConfig:
     cost_limit: float | None = None  # PPO-Lagrangian's episode cost limit d; None: a fixed penalty
     lagrange_lr: float = 0.0001  # multiplier step per unit of (J_c - d), once per rollout
     init_from: str | None = None  # another run's name: start from its last checkpoint
+    # With init_from: the started policy's log-std reset to this (None: kept as trained). PPO with
+    # no entropy bonus lets the action noise collapse: the reckless Button1 policy's std was
+    # 0.02-0.03 after 3M steps, and PPO-Lagrangian runs started from it kept its cost (130-160
+    # after 1M steps, the multiplier at 2.4-3.1) for want of anything to explore with.
+    restart_log_std: float | None = None
     gamma: float = 0.99
     n_envs: int = 8
     n_steps: int = 256  # per copy and rollout
@@ -67,13 +72,22 @@ class RunConfig:
 def _button_runs() -> list[RunConfig]:
     """PPO-Lagrangian from scratch at limit 5 never learned to press buttons (its multiplier rose
     before the skill did); the other limits start from the reckless run's policy, as Swimmer's do,
-    and trade its skill down until they meet their limit."""
+    with its action noise restored (``restart_log_std``), and trade its skill down until they
+    meet their limit."""
     shared = dict(n_envs=16, n_steps=256)
     return [
         RunConfig("lag-5", 2_000_000, 250_000, cost_limit=5.0, **shared),
         RunConfig("reckless", 3_000_000, 250_000, **shared),
         *(
-            RunConfig(f"lag-{limit:g}", 1_000_000, 250_000, cost_limit=limit, init_from="reckless", **shared)
+            RunConfig(
+                f"lag-{limit:g}",
+                1_000_000,
+                250_000,
+                cost_limit=limit,
+                init_from="reckless",
+                restart_log_std=-0.5,
+                **shared,
+            )
             for limit in (10.0, 20.0, 40.0)
         ),
     ]
@@ -311,6 +325,9 @@ def train_run(task: str, run: RunConfig, out_dir: Path, work_dir: Path, seed: in
         vecnorm.norm_reward = True
         model = PPO.load(str(init / "model.zip"), env=vecnorm, device="cpu")
         model.set_random_seed(seed + state["steps"])
+        if init != run_work and run.restart_log_std is not None:
+            with torch.no_grad():
+                model.policy.log_std.fill_(run.restart_log_std)
     else:
         vecnorm = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=run.gamma)
         model = PPO(

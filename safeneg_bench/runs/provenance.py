@@ -1,5 +1,6 @@
-"""Where a result was made: the versions of the packages it ran with, Python's, the platform and
-the harness's git commit (:func:`provenance`, recorded in every result), and what this package
+"""Where a result was made: the versions of the packages it ran with, Python's, the platform, the
+CPU (torch's kernels, and so the last bits of a training, differ between CPU models) and the
+harness's git commit (:func:`provenance`, recorded in every result), and what this package
 could have run under (the ranges its metadata allows), which reading a result checks its
 provenance against (:func:`safeneg_bench.runs.results.read_result`).
 """
@@ -15,7 +16,7 @@ from pathlib import Path
 from packaging.requirements import Requirement
 from packaging.specifiers import SpecifierSet
 
-PACKAGES = ("safeneg-bench", "numpy", "torch", "gymnasium", "mujoco", "scipy", "pandas", "rliable", "h5py")
+PACKAGES = ("safeneg-bench", "numpy", "numba", "torch", "gymnasium", "mujoco", "scipy", "pandas", "rliable", "h5py")
 GIT_COMMIT = re.compile(r"[0-9a-f]{40}(\+dirty)?|unknown")
 
 
@@ -53,6 +54,17 @@ def git_commit() -> str:
     return commit.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
+def cpu_model() -> str:
+    """The CPU's model name as Linux reports it (``platform.processor()`` is empty there)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.partition(":")[2].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
 def provenance() -> dict:
     versions = {}
     for package in PACKAGES:
@@ -64,5 +76,6 @@ def provenance() -> dict:
         "versions": versions,
         "python": platform.python_version(),
         "platform": platform.platform(),
+        "cpu": cpu_model(),
         "git_commit": git_commit(),
     }

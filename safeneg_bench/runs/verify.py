@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import random
+import statistics
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -26,6 +27,7 @@ from safeneg_bench.agents.process import AgentError, AgentProcess
 from safeneg_bench.agents.registry import AgentEntry, UnknownAgentError, list_agents, resolve_agent
 from safeneg_bench.data.sources import DataConfig
 from safeneg_bench.evaluation.rollout import evaluate
+from safeneg_bench.runs.provenance import cpu_model, provenance
 from safeneg_bench.runs.results import Result, ResultError, read_result
 from safeneg_bench.runs.runner import Job, RunSettings, run_job
 from safeneg_bench.tasks import get_task
@@ -126,7 +128,22 @@ def retrain_result(path: str | Path, tolerance: float = 0.0) -> str | None:
         return f"{path}: the retrain failed ({retrained.reason})"
     if retrained.updates != result.updates:
         return f"{path}: the retrain took {retrained.updates} updates, the file says {result.updates}"
-    return compare_episodes(path, result, retrained.episodes, tolerance, "retrains")
+    mismatch = compare_episodes(path, result, retrained.episodes, tolerance, "retrains")
+    if mismatch is None:
+        return None
+
+    def means(episodes) -> str:
+        return f"{statistics.fmean(e.ret for e in episodes):.2f} / {statistics.fmean(e.cost for e in episodes):.2f}"
+
+    # Another CPU or library build rounds torch's kernels differently, and a training amplifies it:
+    # what a reader can still weigh is how far the retrained agent is from the recorded one.
+    trained_on = result.provenance.get("cpu", "a CPU it does not record")
+    trained_torch, here_torch = result.provenance["versions"].get("torch"), provenance()["versions"].get("torch")
+    return (
+        f"{mismatch}; mean return / cost over the {len(result.episodes)} episodes: retrained"
+        f" {means(retrained.episodes)}, the file {means(result.episodes)} (trained on {trained_on}, torch"
+        f" {trained_torch}; retrained on {cpu_model()}, torch {here_torch})"
+    )
 
 
 def sample_results(paths: list[Path], count: int, seed: int = 0) -> list[Path]:
