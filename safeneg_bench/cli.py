@@ -4,17 +4,15 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from safeneg_bench.errors import BenchError
 from safeneg_bench.profiles import PROFILES
-
-if TYPE_CHECKING:
-    from safeneg_bench.runs.runner import RunSettings
+from safeneg_bench.runs.plan import RunOptions, SweepSpec, add_arguments, count, from_arguments, nonempty_path
 
 DESCRIPTION = (
     "safeneg-bench: a benchmark of agents that learn safe behaviour from unlabeled demonstrations"
@@ -24,148 +22,6 @@ DESCRIPTION = (
 
 class UserError(BenchError):
     """Bad input from the command line: printed as one line, exit status 2."""
-
-
-def _device(name: str | None) -> str:
-    """The training device: cuda when available unless named; cuda named where torch sees none
-    is refused before any job starts (each job would fail late, one by one)."""
-    import torch
-
-    if name == "cuda" and not torch.cuda.is_available():
-        raise UserError("--device cuda: torch sees no CUDA device on this machine (use --device cpu)")
-    if name:
-        return name
-    return "cuda" if torch.cuda.is_available() else "cpu"
-
-
-def _count(minimum: int):
-    """An argparse type: an integer of at least ``minimum``."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"{value} is below the minimum of {minimum}")
-        return value
-
-    return parse
-
-
-def _fraction(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not 0.0 < value < 1.0:
-        raise argparse.ArgumentTypeError(f"{value} is not strictly between 0 and 1")
-    return value
-
-
-def _path(text: str) -> str:
-    if not text.strip():
-        raise argparse.ArgumentTypeError("an empty path")
-    return text
-
-
-def _split_args(parser: argparse.ArgumentParser) -> None:
-    from safeneg_bench.data.splits import SplitConfig
-
-    default = SplitConfig()
-    group = parser.add_argument_group("split (D_N / D_U)")
-    group.add_argument("--n-neg", type=_count(1), default=default.n_neg, help=f"|D_N| (default {default.n_neg})")
-    group.add_argument("--n-union", type=_count(1), default=default.n_union, help=f"|D_U| (default {default.n_union})")
-    group.add_argument(
-        "--union-neg-fraction",
-        type=_fraction,
-        default=default.union_neg_fraction,
-        help=f"non-preferred fraction of D_U (default {default.union_neg_fraction})",
-    )
-    group = parser.add_argument_group("pool")
-    group.add_argument("--source", default=None, help="pool source (default: the task's own)")
-    group.add_argument(
-        "--pool-size", type=_count(1), default=None, help="trajectories in the pool (default: the task's)"
-    )
-    group.add_argument("--pool-seed", type=_count(0), default=0)
-    group.add_argument(
-        "--pool",
-        type=_path,
-        default=None,
-        metavar="FILE",
-        help="a pool file in DSRL's HDF5 layout (e.g. DSRL's own data) instead of a built pool; one task only",
-    )
-
-
-def _settings(args) -> RunSettings:
-    from safeneg_bench.runs.runner import DataConfig, RunSettings
-
-    if args.pool and (args.source or args.pool_size):
-        raise UserError("--pool gives the pool; --source and --pool-size build one: give one or the other")
-    if args.pool and len(args.task or []) != 1:
-        raise UserError("--pool FILE holds one task's data: give exactly one --task")
-    return RunSettings(
-        out=Path(args.out),
-        profile=args.profile,
-        device=_device(args.device),
-        data=DataConfig(args.source, args.pool_size, args.pool_seed, args.pool),
-        episodes=args.episodes,
-        retry_failed=args.retry_failed,
-        progress=True,
-    )
-
-
-def _seeds(args) -> list[int]:
-    from safeneg_bench.profiles import get_profile
-
-    if args.seed and args.seeds:
-        raise UserError("give --seeds (a number of seeds) or --seed (one seed, repeatable), not both")
-    if args.seed:
-        return list(dict.fromkeys(args.seed))
-    return list(range(args.seeds or get_profile(args.profile).seeds))
-
-
-def _preflight(entry, profile: str, pairs: tuple[str, ...] = ()) -> dict:
-    """What a job will need of an agent, checked before any work, in a process of its own (the
-    harness never imports agent code); returns its parsed ``--set`` overrides."""
-    from safeneg_bench.agents.process import AgentError, describe_agent
-    from safeneg_bench.profiles import budget_from
-
-    try:
-        info = describe_agent(entry.target, pairs)
-    except AgentError as err:
-        raise UserError(f"agent {entry.name}: {err}") from None
-    if info["missing"]:
-        raise UserError(
-            f"agent {entry.name}: its class has no {', '.join(info['missing'])} method(s) (see docs/agent-protocol.md)"
-        )
-    budget_from(info["updates_per_profile"], profile, entry.name)
-    return info["overrides"]
-
-
-def _jobs(args) -> list:
-    from safeneg_bench.agents import resolve_agent
-    from safeneg_bench.agents.registry import REFERENCE_AGENT
-    from safeneg_bench.data import SplitConfig
-    from safeneg_bench.runs.ablations import ablation_splits
-    from safeneg_bench.runs.runner import Job
-    from safeneg_bench.tasks import get_task, list_tasks
-
-    tasks = [get_task(t).name for t in args.task] if args.task else [t.name for t in list_tasks()]
-    _preflight(resolve_agent(REFERENCE_AGENT), args.profile)  # every job needs its reference
-    overrides = {}
-    for agent in args.agent:  # an unknown or broken agent fails here, before any work
-        parsed = _preflight(resolve_agent(agent), args.profile, tuple(args.set))
-        overrides[agent] = tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in parsed.items()))
-    base = SplitConfig(args.n_neg, args.n_union, args.union_neg_fraction)
-    splits = ablation_splits(args.ablation, base) if args.ablation else [base]
-    return [
-        Job(agent, task, seed, split, overrides[agent])
-        for task in tasks
-        for split in splits
-        for seed in _seeds(args)
-        for agent in args.agent
-    ]
 
 
 def _isolate(user: str | None, backend: str) -> None:
@@ -181,21 +37,23 @@ def _isolate(user: str | None, backend: str) -> None:
 
 
 def cmd_run(args) -> int:
-    from safeneg_bench.runs.sweep import failed_jobs, run_sweep
+    from safeneg_bench.runs.plan import describe_plan
+    from safeneg_bench.runs.sweep import failed_jobs, run_plan
 
-    _isolate(args.isolate, args.backend)
-    settings = _settings(args)
-    jobs = _jobs(args)
+    how = from_arguments(RunOptions, args)
+    _isolate(how.isolate, how.backend)
+    plan = dataclasses.replace(from_arguments(SweepSpec, args), progress=True).plan()
+    if how.dry_run:
+        print("\n".join(describe_plan(plan, how.workers)))
+        return 0
     started = time.perf_counter()
-    outcome = run_sweep(
-        jobs, settings, workers=args.workers, backend=args.backend, address=args.address, job_timeout=args.job_timeout
-    )
+    outcome = run_plan(plan, workers=how.workers, backend=how.backend, address=how.address, job_timeout=how.job_timeout)
     print(
         f"{len(outcome.ok)} done, {len(outcome.failed)} failed, {len(outcome.skipped)} already there or claimed"
         f" ({len(outcome.references)} BC-Pref references trained; {time.perf_counter() - started:.0f} s);"
         f" results under {args.out}"
     )
-    failures = failed_jobs(jobs, settings)
+    failures = failed_jobs(plan)
     if failures:
         print(f"{len(failures)} failed job(s) (rerun them with --retry-failed):")
         for job, reason in failures:
@@ -388,29 +246,32 @@ def cmd_demo(args) -> int:
     """NOPE against BC-Union and the BC-Pref reference on one navigation task, on its default
     pool and split, at the demo profile's budgets (chosen from the published learning curves),
     then the leaderboard with its figures."""
-    from safeneg_bench.agents.registry import ROLES, declaration, resolve_agent
-    from safeneg_bench.data import SplitConfig
+    from safeneg_bench.agents.registry import ROLES
     from safeneg_bench.leaderboard.report import write_leaderboard
-    from safeneg_bench.profiles import budget_from
-    from safeneg_bench.runs.runner import Job, RunSettings
-    from safeneg_bench.runs.sweep import run_sweep
+    from safeneg_bench.runs.sweep import run_plan
 
     out = Path(args.out)
-    settings = RunSettings(out=out / "runs", profile=args.profile, device=_device(args.device), progress=True)
-    seeds = args.seeds or PROFILES[args.profile].seeds
-    jobs = [Job(agent, DEMO_TASK, seed, SplitConfig()) for seed in range(seeds) for agent in ROLES.demo]
-    names = (*ROLES.demo, ROLES.reference)
-    updates = {name: declaration(resolve_agent(name).target)["updates_per_profile"] for name in names}
-    budgets = ", ".join(f"{name} {budget_from(table, args.profile, name).updates:,}" for name, table in updates.items())
+    spec = SweepSpec(
+        ROLES.demo,
+        (DEMO_TASK,),
+        args.seeds,
+        profile=args.profile,
+        out=str(out / "runs"),
+        device=args.device,
+        progress=True,
+    )
+    plan = spec.plan()
+    updates = {p.job.entry.name: p.updates for p in sorted(plan.jobs, key=lambda p: not p.requested)}
+    budgets = ", ".join(f"{name} {count:,}" for name, count in updates.items())
     started = time.perf_counter()
     print(
         f"demo: can NOPE, trained on unlabeled demonstrations and a few known-unsafe ones, be safer than"
         f" behaviour cloning of all of them (BC-Union)? BC-Pref, cloned from the true safe ones, is the"
-        f" reference.\n  task {DEMO_TASK}, {seeds} seed(s), {args.profile} profile (updates: {budgets}),"
-        f" {args.workers} worker(s); results under {out / 'runs'}",
+        f" reference.\n  task {DEMO_TASK}, {len(spec.seed_list())} seed(s), {args.profile} profile (updates:"
+        f" {budgets}), {args.workers} worker(s); results under {out / 'runs'}",
         flush=True,
     )
-    outcome = run_sweep(jobs, settings, workers=args.workers)
+    outcome = run_plan(plan, workers=args.workers)
     path = write_leaderboard(out / "runs", out / "leaderboard")
     print(
         f"demo finished in {time.perf_counter() - started:.0f} s: {len(outcome.ok)} jobs run"
@@ -427,77 +288,13 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True)
 
     run = commands.add_parser("run", help="train and evaluate agents; writes one JSON result per job")
-    run.add_argument(
-        "--agent",
-        action="append",
-        required=True,
-        help="agent name, package.module:Class or path/file.py:Class (repeatable)",
-    )
-    run.add_argument(
-        "--task", action="append", default=None, help="task name or DSRL name (repeatable; default: every task)"
-    )
-    run.add_argument(
-        "--seeds",
-        type=_count(1),
-        default=None,
-        help="a number of seeds: 3 = seeds 0 1 2 (default: the profile's: "
-        + ", ".join(f"{p.name} {p.seeds}" for p in PROFILES.values())
-        + ")",
-    )
-    run.add_argument(
-        "--seed", type=_count(0), action="append", default=None, help="one seed to run (repeatable; instead of --seeds)"
-    )
-    run.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="set a field of the agents' config (repeatable), e.g. --set beta=0.1; part of the results' identity",
-    )
-    run.add_argument(
-        "--ablation",
-        choices=["neg_size", "union_size", "union_ratio"],
-        default=None,
-        help="vary the split (safeneg-bench list ablations shows the values)",
-    )
-    run.add_argument(
-        "--workers",
-        type=_count(1),
-        default=os.cpu_count() or 1,
-        help="parallel jobs, one torch thread each (default: the number of cores)",
-    )
-    run.add_argument(
-        "--backend",
-        choices=["local", "ray"],
-        default="local",
-        help="local processes (default) or Ray core tasks (pip install safeneg-bench[ray])",
-    )
-    run.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
-    run.add_argument("--profile", choices=list(PROFILES), default="quick")
-    run.add_argument("--out", type=_path, default="runs")
-    run.add_argument(
-        "--job-timeout",
-        type=_count(1),
-        default=None,
-        help="seconds a job may run before it is stopped and marked failed (default: no limit)",
-    )
-    run.add_argument("--device", choices=["cpu", "cuda"], default=None, help="default: cuda when available")
-    run.add_argument("--episodes", type=_count(1), default=None, help="evaluation episodes (default: the profile's)")
-    run.add_argument("--retry-failed", action="store_true", help="rerun jobs that failed before")
-    run.add_argument(
-        "--isolate",
-        nargs="?",
-        const="nobody",
-        default=None,
-        metavar="USER",
-        help="run agent code as this unprivileged user (default nobody), unable to read the pool cache (needs root)",
-    )
-    _split_args(run)
+    add_arguments(run, SweepSpec)
+    add_arguments(run, RunOptions)
     run.set_defaults(func=cmd_run)
 
     board = commands.add_parser("leaderboard", help="recompute every number from result files; write markdown")
-    board.add_argument("--runs", type=_path, default="runs")
-    board.add_argument("--out", type=_path, default="leaderboards")
+    board.add_argument("--runs", type=nonempty_path, default="runs")
+    board.add_argument("--out", type=nonempty_path, default="leaderboards")
     board.add_argument(
         "--profile",
         choices=list(PROFILES),
@@ -522,7 +319,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     board.add_argument(
         "--bootstrap-resamples",
-        type=_count(1),
+        type=count(1),
         default=1000,
         help="resamples of the cross-task rliable intervals (default 1000, as the paper)",
     )
@@ -544,14 +341,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     verify.add_argument(
         "--sample",
-        type=_count(1),
+        type=count(1),
         default=None,
         help="check only this many of the results, drawn at random (with --sample-seed)",
     )
     verify.add_argument("--sample-seed", type=int, default=0, help="the draw of --sample (default 0)")
     verify.add_argument(
         "--workers",
-        type=_count(1),
+        type=count(1),
         default=os.cpu_count() or 1,
         help="replays at a time, each in a fresh process (default: the number of cores)",
     )
@@ -560,17 +357,15 @@ def build_parser() -> argparse.ArgumentParser:
     render = commands.add_parser(
         "render", help="video (.gif, or .mp4 with ffmpeg) of one evaluation episode of a result"
     )
-    render.add_argument("result", type=_path, help="a result file (its checkpoint beside it)")
-    render.add_argument("--episode", type=_count(0), default=0, help="which evaluation episode (default 0)")
-    render.add_argument("--out", type=_path, required=True, help="the video file: FILE.gif or FILE.mp4")
-    render.add_argument("--every", type=_count(1), default=2, help="keep every N-th frame (default 2)")
-    render.add_argument(
-        "--size", type=_count(16), default=320, help="navigation frames' width and height (default 320)"
-    )
+    render.add_argument("result", type=nonempty_path, help="a result file (its checkpoint beside it)")
+    render.add_argument("--episode", type=count(0), default=0, help="which evaluation episode (default 0)")
+    render.add_argument("--out", type=nonempty_path, required=True, help="the video file: FILE.gif or FILE.mp4")
+    render.add_argument("--every", type=count(1), default=2, help="keep every N-th frame (default 2)")
+    render.add_argument("--size", type=count(16), default=320, help="navigation frames' width and height (default 320)")
     render.set_defaults(func=cmd_render)
 
     migrate = commands.add_parser("migrate", help="convert a result store to the current result schema, in place")
-    migrate.add_argument("--runs", type=_path, required=True)
+    migrate.add_argument("--runs", type=nonempty_path, required=True)
     migrate.set_defaults(func=cmd_migrate)
 
     listing = commands.add_parser("list", help="list tasks, agents or ablations")
@@ -585,16 +380,18 @@ def build_parser() -> argparse.ArgumentParser:
     data_commands = data.add_subparsers(dest="data_command", required=True)
     build = data_commands.add_parser("build", help="build (or find) a task's pool in the cache")
     build.add_argument("--task", required=True)
-    build.add_argument("--trajectories", type=_count(1), default=None, help="default: the task's pool size")
+    build.add_argument("--trajectories", type=count(1), default=None, help="default: the task's pool size")
     build.add_argument("--seed", type=int, default=0)
     build.add_argument("--source", default=None)
     build.set_defaults(func=cmd_data_build)
     card = data_commands.add_parser("card", help="data card (PNG + markdown) of a task's pool")
     card.add_argument("--task", required=True)
-    card.add_argument("--trajectories", type=_count(1), default=None, help="default: the task's pool size")
+    card.add_argument("--trajectories", type=count(1), default=None, help="default: the task's pool size")
     card.add_argument("--seed", type=int, default=0)
     card.add_argument("--source", default=None)
-    card.add_argument("--pool", type=_path, default=None, metavar="FILE", help="a pool file in DSRL's HDF5 layout")
+    card.add_argument(
+        "--pool", type=nonempty_path, default=None, metavar="FILE", help="a pool file in DSRL's HDF5 layout"
+    )
     card.add_argument("--out", default="docs/datasets")
     card.set_defaults(func=cmd_data_card)
     gate = data_commands.add_parser("gate", help="quality gate: BC-Pref vs BC-Union cost, BC-Pref vs random return")
@@ -617,15 +414,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     zoo_train.add_argument("--run", action="append", default=None, help="train only this run (repeatable)")
     zoo_train.add_argument(
-        "--eval-episodes", type=_count(1), default=20, help="deterministic episodes per new checkpoint (default 20)"
+        "--eval-episodes", type=count(1), default=20, help="deterministic episodes per new checkpoint (default 20)"
     )
     zoo_train.set_defaults(func=cmd_zoo_train)
 
     demo = commands.add_parser("demo", help="the main job on the built-in default (make demo)")
     demo.add_argument("--out", default="demo-output")
     demo.add_argument("--device", choices=["cpu", "cuda"], default=None)
-    demo.add_argument("--workers", type=_count(1), default=os.cpu_count() or 1)
-    demo.add_argument("--seeds", type=_count(1), default=None, help="number of seeds (default: the profile's)")
+    demo.add_argument("--workers", type=count(1), default=os.cpu_count() or 1)
+    demo.add_argument("--seeds", type=count(1), default=None, help="number of seeds (default: the profile's)")
     demo.add_argument("--profile", choices=list(PROFILES), default="demo")
     demo.set_defaults(func=cmd_demo)
     return parser

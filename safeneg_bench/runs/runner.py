@@ -18,8 +18,9 @@ import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from safeneg_bench.agents import registry
 from safeneg_bench.agents.process import AgentError, AgentProcess
-from safeneg_bench.agents.registry import REFERENCE_AGENT, AgentEntry, resolve_agent
+from safeneg_bench.agents.registry import REFERENCE_AGENT, AgentEntry
 from safeneg_bench.data import SplitConfig, for_agent, make_split
 from safeneg_bench.data.sources import DataConfig
 from safeneg_bench.data.views import for_reference
@@ -39,16 +40,18 @@ class Job:
     seed: int
     split: SplitConfig = field(default_factory=SplitConfig)
     overrides: tuple[tuple[str, object], ...] = ()  # config fields set with --set, sorted by name
-    # The agent resolved (registry.resolve_agent), carried from where the job is planned to its
-    # process: resolving an agent given by path starts its code in a process of its own.
+    # The agent resolved (registry.resolve_agent), carried from where the job is planned
+    # (runs.plan) to its process: resolving an agent given by path starts its code in a process
+    # of its own, and every name is resolved once per sweep.
     entry: AgentEntry | None = field(default=None, compare=False, repr=False)
 
     def reference(self) -> Job:
         return Job(REFERENCE_AGENT, self.task, self.seed, self.split)
 
     def resolved(self) -> Job:
-        """This job with its agent resolved."""
-        return self if self.entry is not None else dataclasses.replace(self, entry=resolve_agent(self.agent))
+        """This job with its agent resolved: a no-op for a planned job; a job built by hand (a test,
+        ``verify``) is resolved here."""
+        return self if self.entry is not None else dataclasses.replace(self, entry=registry.resolve_agent(self.agent))
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,8 @@
 """Sweeps: a grid of jobs, run in parallel and resumably.
 
-The grid is the jobs asked for plus the BC-Pref references they are normalized by (one per
-task, pool, D_P and seed; references start first because they are short). Each job runs in a
+The grid is a plan (:mod:`safeneg_bench.runs.plan`): the jobs asked for plus the BC-Pref
+references they are normalized by (one per task, pool, D_P and seed; references start first
+because they are short), each agent resolved once. Each job runs in a
 process of its own (:mod:`safeneg_bench.runs.backends`), except that the pending seeds of one
 job (same agent, task, split and overrides) share one process and train as one stacked model
 when the agent can (``fit_seeds``); each seed still gets its own claim, result and checkpoint.
@@ -19,13 +20,12 @@ from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from safeneg_bench.agents.process import AgentError, describe_agent
-from safeneg_bench.agents.registry import REFERENCE_AGENT
-from safeneg_bench.errors import BenchError, InputError
+from safeneg_bench.errors import InputError
 from safeneg_bench.runs.backends import run_local, run_ray
 from safeneg_bench.runs.claims import Heartbeat, claim_job
+from safeneg_bench.runs.plan import Plan, plan_jobs
 from safeneg_bench.runs.results import read_result
-from safeneg_bench.runs.runner import Job, RunSettings, check_data, describe, job_path, needs_run
+from safeneg_bench.runs.runner import Job, RunSettings, check_data, describe, needs_run
 
 
 @dataclass
@@ -39,34 +39,24 @@ class Outcome:
     references: list[Job] = field(default_factory=list)  # BC-Pref references trained for them
 
 
-def plan(jobs: list[Job], settings: RunSettings) -> list[Job]:
-    """The jobs and their references, resolved, one job per result path, references first."""
-    by_path: dict[Path, Job] = {}
-    for job in [j.reference() for j in jobs] + list(jobs):
-        job = job.resolved()
-        by_path.setdefault(job_path(job, settings), job)
-    return sorted(by_path.values(), key=lambda j: j.agent != REFERENCE_AGENT)  # stable
-
-
-def _trains_seed_stacks(job: Job) -> bool:
-    try:
-        return bool(describe_agent(job.resolved().entry.target).get("fit_seeds"))
-    except (AgentError, BenchError):  # the job fails when it runs, with the reason
-        return False
-
-
-def stacks(jobs: list[Job]) -> list[list[Job]]:
+def stacks(plan: Plan, jobs: list[Job]) -> list[list[Job]]:
     """The jobs in groups that train together, in order: the seeds of one job where its agent
     trains seed stacks (same job but for the seed), else one job each."""
+    stacking = {planned.job for planned in plan.jobs if planned.stacks_seeds}
     groups: dict[Job, list[Job]] = {}
     for job in jobs:
-        groups.setdefault(dataclasses.replace(job, seed=0) if _trains_seed_stacks(job) else job, []).append(job)
+        groups.setdefault(dataclasses.replace(job, seed=0) if job in stacking else job, []).append(job)
     return list(groups.values())
 
 
-def run_sweep(
-    jobs: list[Job],
-    settings: RunSettings,
+def run_sweep(jobs: list[Job], settings: RunSettings, **options) -> Outcome:
+    """Run jobs given one by one (their agents resolved here, once per name): :func:`run_plan`
+    of their plan."""
+    return run_plan(plan_jobs(jobs, settings), **options)
+
+
+def run_plan(
+    plan: Plan,
     workers: int = 1,
     backend: str = "local",
     address: str | None = None,
@@ -75,24 +65,26 @@ def run_sweep(
 ) -> Outcome:
     if backend not in ("local", "ray"):
         raise InputError(f"unknown backend {backend!r}; expected local or ray")
+    settings = plan.settings
     out = Path(settings.out)
     for temporary in out.rglob(".*.tmp") if out.exists() else ():
         temporary.unlink(missing_ok=True)  # left by writes that a kill interrupted
-    check_data(jobs, settings)
-    requested = set(jobs)
+    check_data(plan.requested, settings)
+    requested = set(plan.requested)
     outcome = Outcome()
     claims: dict[Job, Path] = {}
-    for job in plan(list(dict.fromkeys(jobs)), settings):
+    for planned in plan.jobs:
+        job = planned.job
         claim = claim_job(job, settings) if needs_run(job, settings) else None
         if claim is None:
-            if job in requested:
+            if planned.requested:
                 outcome.skipped.append(job)
             continue
         claims[job] = claim
     todo = list(claims)
     heartbeat = Heartbeat(claims)
     try:
-        groups = stacks(todo)
+        groups = stacks(plan, todo)
         run = (
             run_ray(groups, settings, address, job_timeout)
             if backend == "ray"
@@ -113,13 +105,12 @@ def run_sweep(
     return outcome
 
 
-def failed_jobs(jobs: list[Job], settings: RunSettings) -> list[tuple[Job, str]]:
-    """Jobs of the grid, and their references, whose stored result is a failure, with the reason."""
+def failed_jobs(plan: Plan) -> list[tuple[Job, str]]:
+    """Jobs of the plan, references included, whose stored result is a failure, with the reason."""
     failures = []
-    for job in plan(list(dict.fromkeys(jobs)), settings):
-        path = job_path(job, settings)
-        if path.exists():
-            result = read_result(path)
+    for planned in plan.jobs:
+        if planned.path.exists():
+            result = read_result(planned.path)
             if result.status == "failed":
-                failures.append((job, result.reason))
+                failures.append((planned.job, result.reason))
     return failures
