@@ -21,13 +21,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from safeneg_bench.agents import registry
 from safeneg_bench.data.splits import SplitConfig
 from safeneg_bench.errors import InputError
 from safeneg_bench.profiles import PROFILES
 from safeneg_bench.runs.ablations import ABLATIONS, ablation_splits
 
 if TYPE_CHECKING:
+    from safeneg_bench.agents.registry import AgentEntry
     from safeneg_bench.runs.runner import Job, RunSettings
 
 
@@ -182,6 +182,7 @@ class SweepSpec:
     def plan(self) -> Plan:
         """The jobs, each agent resolved and checked once (an unknown or broken agent fails
         here, before any work), with the references they are normalized by."""
+        from safeneg_bench.agents import registry
         from safeneg_bench.runs.runner import Job
         from safeneg_bench.tasks import get_task, list_tasks
 
@@ -245,7 +246,7 @@ def _device(name: str | None) -> str:
     return name or ("cuda" if torch.cuda.is_available() else "cpu")
 
 
-def preflight(entry: registry.AgentEntry, profile: str, pairs: tuple[str, ...] = ()) -> dict:
+def preflight(entry: AgentEntry, profile: str, pairs: tuple[str, ...] = ()) -> dict:
     """What a job will need of an agent, checked before any work, in a process of its own (the
     harness never imports agent code): its methods, its budget at ``profile`` and its ``--set``
     overrides; returns what the agent says of itself (``AgentProcess.info``)."""
@@ -292,6 +293,7 @@ def plan_jobs(
     holds those resolved already) and each agent class described once (``described``: what
     :func:`preflight` found, by target); a class that cannot be described trains one seed per
     job and fails when its job runs, with the reason."""
+    from safeneg_bench.agents import registry
     from safeneg_bench.agents.process import AgentError, describe_agent
     from safeneg_bench.errors import BenchError
     from safeneg_bench.profiles import budget_from
