@@ -130,7 +130,7 @@ class SweepSpec:
     seed: tuple[int, ...] = option(
         (), "one seed to run (repeatable; instead of --seeds)", type=count(0), action="append"
     )
-    overrides: tuple[str, ...] = option(
+    overrides: tuple[str, ...] = option(  # KEY=VALUE as given: the preflight parses them by the agent's config
         (),
         "set a field of the agents' config (repeatable), e.g. --set beta=0.1; part of the results' identity",
         "--set",
