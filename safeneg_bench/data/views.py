@@ -65,13 +65,7 @@ class Trajectories:
         """B segments of H steps, each inside one trajectory; trajectories are drawn in proportion
         to their length and the segment start uniformly within it. Steps past the trajectory's end
         repeat its last step and are masked out."""
-        rows = self.sample_steps(rng, batch_size)
-        traj = np.searchsorted(self.starts, rows, side="right") - 1
-        ends = self.starts[traj] + self.lengths[traj]  # one past the last row
-        offsets = np.arange(horizon)
-        index = rows[:, None] + offsets[None, :]
-        mask = index < ends[:, None]
-        index = np.minimum(index, ends[:, None] - 1)
+        index, mask = self.segment_rows(self.sample_steps(rng, batch_size), horizon)
         return Segments(
             self.observations[index],
             self.actions[index],
@@ -79,6 +73,15 @@ class Trajectories:
             self.terminals[index],
             mask.astype(np.float32),
         )
+
+    def segment_rows(self, rows: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+        """The rows of the segments of H steps starting at ``rows``, [B, H] (steps past the
+        trajectory's end repeat its last row), and the mask of the valid steps, [B, H] bool."""
+        traj = np.searchsorted(self.starts, rows, side="right") - 1
+        ends = self.starts[traj] + self.lengths[traj]  # one past the last row
+        index = rows[:, None] + np.arange(horizon)[None, :]
+        mask = index < ends[:, None]
+        return np.minimum(index, ends[:, None] - 1), mask
 
 
 @dataclass(frozen=True, eq=False)
