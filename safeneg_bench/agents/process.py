@@ -40,7 +40,7 @@ from safeneg_bench.agents import wire
 from safeneg_bench.agents.configs import make_config, parse_overrides
 from safeneg_bench.agents.isolation import Scratch, agent_user, become
 from safeneg_bench.agents.loading import load_target
-from safeneg_bench.agents.protocol import train_log_from
+from safeneg_bench.agents.protocol import train_log_from, training_weights_from
 from safeneg_bench.data.sources import data_dir as pool_cache
 from safeneg_bench.errors import BenchError, InputError
 
@@ -117,6 +117,7 @@ def _description(reply, target: str) -> dict:
         "citation": str,
         "has_config_class": bool,
         "fit_seeds": bool,
+        "training_weights": bool,
         "updates_per_profile": dict,
         "config": dict,
         "overrides": dict,
@@ -167,6 +168,7 @@ def _serve(conn, target: str, overrides: dict, pairs: tuple, isolated: tuple | N
                         "citation": getattr(agent_class, "citation", ""),
                         "has_config_class": dataclasses.is_dataclass(getattr(agent_class, "config_class", None)),
                         "fit_seeds": all(callable(getattr(agent_class, m, None)) for m in ("fit_seeds", "seed_agent")),
+                        "training_weights": callable(getattr(agent_class, "training_weights", None)),
                         "updates_per_profile": dict(getattr(agent_class, "updates_per_profile", {}) or {}),
                         "config": config if dataclasses.is_dataclass(config := getattr(agent, "config", None)) else {},
                         "overrides": overrides,
@@ -174,6 +176,8 @@ def _serve(conn, target: str, overrides: dict, pairs: tuple, isolated: tuple | N
                 )
             elif command == "act":  # (observations, seed index)
                 reply = _actions(trained[args[1]].act(args[0]))
+            elif command == "training_weights":  # (union trajectories, seed index)
+                reply = trained[args[1]].training_weights(args[0])
             elif command == "save":  # (path, seed index)
                 trained[args[1]].save(args[0])
                 reply = None
@@ -203,8 +207,9 @@ def _serve(conn, target: str, overrides: dict, pairs: tuple, isolated: tuple | N
 class AgentProcess:
     """A live agent in its own process. ``info`` holds its class's name, citation,
     updates_per_profile, the protocol methods it lacks, whether it trains seed stacks
-    (``fit_seeds``), its overrides (``pairs``, ``--set``'s ``KEY=VALUE`` strings, are parsed
-    there by the config's field types) and its config. After :meth:`fit_seeds`, ``act`` and
+    (``fit_seeds``) and reports its training weights (``training_weights``), its overrides
+    (``pairs``, ``--set``'s ``KEY=VALUE`` strings, are parsed there by the config's field types)
+    and its config. After :meth:`fit_seeds`, ``act`` and
     ``save`` take the index of a seed in the stack; after ``fit`` or ``load`` the index is 0."""
 
     def __init__(self, target: str, overrides: dict | None = None, pairs: tuple[str, ...] = ()):
@@ -310,6 +315,12 @@ class AgentProcess:
         if not isinstance(reply, np.ndarray):
             raise AgentError(f"agent {self.target}: act returned a {type(reply).__name__}, expected an array")
         return self._checked(lambda: _actions(reply))
+
+    def training_weights(self, samples, seed_index: int = 0) -> dict[str, np.ndarray]:
+        """The weights (and energies) the trained agent gives ``samples``, a :class:`Trajectories`
+        of its D_U, one per row, checked (``info["training_weights"]``; protocol.py)."""
+        reply = self._call("training_weights", samples, seed_index)
+        return self._checked(lambda: training_weights_from(reply, samples.num_steps, f"agent {self.target}"))
 
     def close(self) -> None:
         if self._process.is_alive():

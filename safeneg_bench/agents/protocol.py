@@ -82,3 +82,25 @@ def train_log_from(value, where: str) -> tuple[dict, ...]:
                 clean[str(key)] = number if math.isfinite(number) else None  # JSON has no NaN: null
         log.append(clean)
     return tuple(log)
+
+
+def training_weights_from(value, rows: int, where: str) -> dict[str, np.ndarray]:
+    """An agent's ``training_weights`` reply, checked: a dict with ``weights`` (and optionally
+    ``energies``), each a finite numeric array of ``rows`` entries, the weights non-negative with
+    a positive sum (shares and effective sample sizes are ratios of their sums)."""
+    if not isinstance(value, dict) or "weights" not in value or not set(value) <= {"weights", "energies"}:
+        raise InputError(
+            f"{where}: training_weights returned {repr(value)[:60]}, expected a dict of weights and energies"
+        )
+    checked = {}
+    for key, array in value.items():
+        if not isinstance(array, np.ndarray) or array.dtype.kind not in "fiu" or array.shape != (rows,):
+            shape = getattr(array, "shape", type(array).__name__)
+            raise InputError(f"{where}: training_weights' {key} is {shape}, expected {rows} numbers")
+        if not np.isfinite(array).all():
+            raise InputError(f"{where}: training_weights' {key} are not all finite")
+        checked[key] = array.astype(np.float64)
+    weights = checked["weights"]
+    if (weights < 0).any() or weights.sum() <= 0:
+        raise InputError(f"{where}: training_weights' weights must be non-negative with a positive sum")
+    return checked
