@@ -54,9 +54,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from safeneg_bench.agents.nn import SeedSteps, linear, per_seed, seed_generators
+from safeneg_bench.agents.nn import SeedSteps, linear, load_seed, per_seed, seed_generators
 from safeneg_bench.agents.policies import ActorAgent, TanhGaussianActor, weighted_bc_loss
-from safeneg_bench.data.views import AgentData
+from safeneg_bench.data.views import AgentData, Trajectories
 
 
 @dataclass
@@ -233,3 +233,35 @@ class DWBC(ActorAgent):
             "weight_mean": out["weight_mean"],
             "weight_std": out["weight_std"],
         }
+
+    # Weights and seeds -----------------------------------------------------------------------
+
+    def seed_agent(self, k: int) -> DWBC:
+        """Seed k of a stacked fit, with its discriminator (training_weights); its checkpoint holds
+        the actor alone, which alone acts."""
+        agent = super().seed_agent(k)
+        cfg, spec = self.config, self.actor.spec
+        single = Discriminator(
+            spec["obs_dim"], spec["act_dim"], cfg.discriminator_branch, cfg.discriminator_hidden, cfg.discriminator_clip
+        )
+        agent.discriminator = load_seed(single, self.discriminator, k).to(self.device).eval()
+        return agent
+
+    @torch.no_grad()
+    def training_weights(self, samples: Trajectories) -> dict[str, np.ndarray]:
+        """The BC weight w(d) of each step of ``samples`` (D_U trajectories; the protocol's
+        optional method) under the trained discriminator and actor (module docstring, item 3),
+        and its energy, the preferred posterior g = 1 - d that the weight increases with. Needs
+        the discriminator: after fit, not after load (checkpoints hold the actor alone)."""
+        if self.discriminator is None:
+            raise ValueError("training_weights needs the discriminator: fit the agent (checkpoints hold the actor)")
+        scores = []
+        for start in range(0, samples.num_steps, 65536):  # bounded memory on a whole D_U
+            obs, act = (
+                torch.tensor(np.asarray(x[start : start + 65536], np.float32), device=self.device)  # copies
+                for x in (samples.observations, samples.actions)
+            )
+            scores.append(self._score(obs, act)[0])
+        d = torch.cat(scores)
+        weights = policy_weights(d, self.config.alpha, self.config.eta)
+        return {"weights": weights.double().cpu().numpy(), "energies": (1 - d).double().cpu().numpy()}

@@ -105,7 +105,7 @@ from safeneg_bench.agents.preference import (
     sample_seed_segments,
 )
 from safeneg_bench.agents.training import Trainer
-from safeneg_bench.data.views import AgentData
+from safeneg_bench.data.views import AgentData, Trajectories
 
 WEIGHTINGS = ("batch", "advantage", "uniform")
 
@@ -618,6 +618,34 @@ class NOPE(Trainer):
         obs = torch.tensor(np.ascontiguousarray(observations, dtype=np.float32), device=self.device)
         act = torch.tensor(np.ascontiguousarray(actions, dtype=np.float32), device=self.device)
         return self.q(obs, self.bounds.to_unit(act)).cpu().numpy()
+
+    @torch.no_grad()
+    def training_weights(self, samples: Trajectories) -> dict[str, np.ndarray]:
+        """The flow weights of the segment of H steps starting at each row of ``samples`` (D_U
+        trajectories; the protocol's optional method), all N segments as one batch of the
+        softmax (standardized and clipped as in training), and their energies E (eq. 7's
+        discounted sums of Q with ``weighting = "batch"``, of Q - V with "advantage"). Uniform
+        weighting has no energies. In float64: over N segments the softmax of unstandardized
+        energies would underflow in float32 and tie the smallest weights at zero."""
+        cfg = self.config
+        if cfg.weighting == "uniform":
+            return {"weights": np.full(samples.num_steps, 1.0 / samples.num_steps)}
+        values = []
+        for start in range(0, samples.num_steps, 65536):  # bounded memory on a whole D_U
+            obs, act = (
+                torch.tensor(np.asarray(x[start : start + 65536], np.float32), device=self.device)  # copies
+                for x in (samples.observations, samples.actions)
+            )
+            value = self.q(obs, self.bounds.to_unit(act))
+            if cfg.weighting == "advantage":
+                value = value - self.value(obs)
+            values.append(value.double())
+        index, mask = samples.segment_rows(np.arange(samples.num_steps), cfg.horizon)
+        step_values = torch.cat(values)[torch.as_tensor(index, device=self.device)]
+        mask = torch.as_tensor(mask, device=self.device, dtype=torch.float64)
+        weights = segment_weights(step_values, mask, cfg.gamma, cfg.beta, cfg.standardize, cfg.weight_clip)
+        energies = masked_segment_sum(step_values, mask, cfg.gamma)
+        return {"weights": weights.cpu().numpy(), "energies": energies.cpu().numpy()}
 
     def save(self, path) -> None:
         save_checkpoint(path, self.config, self._modules(), **self._dims)

@@ -77,7 +77,7 @@ from safeneg_bench.agents.nn import (
     seed_generators,
 )
 from safeneg_bench.agents.policies import ActorAgent, TanhGaussianActor, weighted_bc_loss
-from safeneg_bench.data.views import AgentData
+from safeneg_bench.data.views import AgentData, Trajectories
 
 
 @dataclass
@@ -329,6 +329,11 @@ class SafeDICE(ActorAgent):
         self, observations: np.ndarray, actions: np.ndarray, next_observations: np.ndarray, terminals: np.ndarray
     ) -> np.ndarray:
         """The BC weights exp(adv - 1) / mean of a fitted or loaded agent on a batch of transitions."""
+        advantages = self._dice_advantages(observations, actions, next_observations, terminals)
+        return normalized_weights(advantages).cpu().numpy()
+
+    def _dice_advantages(self, observations, actions, next_observations, terminals) -> torch.Tensor:
+        """adv = r + gamma (1 - terminal) nu(s') - nu(s) of a batch of transitions (items 3-4)."""
         if self.nu is None:
             raise ValueError(
                 "dice_weights needs the discriminator and nu: fit the agent, or load a checkpoint that"
@@ -338,7 +343,25 @@ class SafeDICE(ActorAgent):
             torch.tensor(np.asarray(x, np.float32), device=self.device)  # copies: the inputs may be read-only
             for x in (observations, actions, next_observations, terminals)
         )
-        return normalized_weights(self._advantage(self._rewards(obs, act), obs, nxt, term)).cpu().numpy()
+        return self._advantage(self._rewards(obs, act), obs, nxt, term)
+
+    @torch.no_grad()
+    def training_weights(self, samples: Trajectories) -> dict[str, np.ndarray]:
+        """dice_weights of every transition of ``samples`` (D_U trajectories; the protocol's
+        optional method) as one batch, and their energies, the advantages the weights are the
+        softmax of. A loaded agent computes them too (its checkpoint holds nu and the discriminator)."""
+        advantages = torch.cat(
+            [
+                self._dice_advantages(
+                    *(
+                        x[start : start + 65536]
+                        for x in (samples.observations, samples.actions, samples.next_observations, samples.terminals)
+                    )
+                )
+                for start in range(0, samples.num_steps, 65536)  # bounded memory on a whole D_U
+            ]
+        ).double()
+        return {"weights": normalized_weights(advantages).cpu().numpy(), "energies": advantages.cpu().numpy()}
 
     def seed_agent(self, k: int) -> SafeDICE:
         """Seed k of a stacked fit, with its discriminator, nu and reward statistics (dice_weights)."""
