@@ -145,6 +145,10 @@ class Result:
     traces: str | None = None  # file name of the traced episodes (safeneg_bench.evaluation.traces), beside it
     wall_time_s: dict = field(default_factory=dict)
     provenance: dict = field(default_factory=dict)
+    # How the agent's training weights on D_U score against the hidden labels (AUC, preferred
+    # shares, effective sample size: runs/weight_diagnostics.py); empty for an agent that does not
+    # report its weights, and in results written before there were any.
+    weight_diagnostics: dict = field(default_factory=dict)
     reason: str | None = None  # why it failed, one line
     traceback: str | None = None
     schema_version: int = SCHEMA_VERSION
@@ -195,8 +199,11 @@ class Result:
         seed = check.typed(record, "seed", int)
         check.that(seed >= 0, f"seed = {seed}, expected >= 0")
         split = check.split(record)
-        for name in ("overrides", "config", "wall_time_s", "provenance"):
+        for name in ("overrides", "config", "wall_time_s", "provenance", "weight_diagnostics"):
             check.typed(record, name, dict)
+        for name, value in record["weight_diagnostics"].items():
+            if value is not None:  # an AUC where D_U holds one label only
+                check.number(value, f"weight_diagnostics.{name}")
         if status == "ok":
             check.provenance(record)
         check.typed(record, "updates", int)

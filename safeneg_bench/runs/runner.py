@@ -29,6 +29,7 @@ from safeneg_bench.evaluation.traces import evaluate_and_trace
 from safeneg_bench.profiles import budget_from, get_profile
 from safeneg_bench.runs.provenance import provenance
 from safeneg_bench.runs.results import Dataset, Identity, Result, ResultError, curve_point, read_result, write_result
+from safeneg_bench.runs.weight_diagnostics import weight_diagnostics
 from safeneg_bench.tasks import get_task
 
 
@@ -213,6 +214,8 @@ def _train_and_evaluate(jobs: list[Job], results: list[Result], settings: RunSet
             checkpoint = job_path(job, settings).with_suffix(".pt")
             checkpoint.parent.mkdir(parents=True, exist_ok=True)
             agent.save(checkpoint, seed_index=k)
+            labels = pool.preferred[splits[k].union]  # hidden from the agent: scores its weights on D_U
+            weights = weight_diagnostics(agent, data[k].union, labels, k)  # {} unless the agent weights
             # the first evaluation episodes are then traced for pictures (not timed; evaluation.traces)
             episodes, traces, seconds = evaluate_and_trace(
                 acts[k], task, settings.num_episodes, base_seeds[k], checkpoint, progress=settings.progress
@@ -224,5 +227,5 @@ def _train_and_evaluate(jobs: list[Job], results: list[Result], settings: RunSet
                 result, agent_citation=str(info["citation"]), updates=budget.updates, config=info["config"],
                 dataset=dataset, episodes=tuple(episodes), train_log=tuple(logs[k]), curve=tuple(curves[k]),
                 checkpoint=checkpoint.name, traces=traces, wall_time_s={"fit": fit_seconds, "evaluate": seconds},
-                provenance={**result.provenance, **stack}))  # fmt: skip
+                provenance={**result.provenance, **stack}, weight_diagnostics=weights))  # fmt: skip
     return done
