@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from collections import Counter
+from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -397,14 +397,61 @@ def _goal_section(table: dict, matched: dict) -> list[str]:
     ]
 
 
+def _weights_table(ranked) -> list[str]:
+    """The agents' training weights on D_U scored against the hidden labels after training
+    (results' ``weight_diagnostics``, runs/weight_diagnostics.py), means over seeds per task."""
+    groups = defaultdict(list)
+    for run in ranked:
+        if run.weight_diagnostics:
+            groups[(run.task, run.label)].append(run.weight_diagnostics)
+    if not groups:
+        return []
+
+    def mean(values: list) -> str:  # None: an AUC where D_U held one label only
+        values = [v for v in values if v is not None]
+        return f"{np.mean(values):.2f}" if values else ""
+
+    columns = ("weight_auc", "energy_auc", "preferred_weight_share", "preferred_sample_share")
+    rows = []
+    for (task, agent), scores in sorted(groups.items()):
+        rows.append(
+            [task, agent, len(scores)]
+            + [mean([s.get(key) for s in scores]) for key in columns]
+            + [mean([s["effective_sample_size"] / s["samples"] for s in scores])]
+        )
+    header = [
+        "task",
+        "agent",
+        "seeds",
+        "weight AUC",
+        "energy AUC",
+        "preferred weight share",
+        "preferred samples",
+        "ESS / samples",
+    ]
+    return [
+        "Training weights against the hidden labels, computed by the harness after training: each agent that"
+        " reports its weights (NOPE's segment weights, DWBC's and SafeDICE's step weights) on every sample of"
+        " its own D_U, scored by whether the sample's trajectory is preferred. AUC: the chance that a preferred"
+        " sample outweighs a non-preferred one (0.5: no signal), for the weights and for the energies they"
+        " come from; the preferred samples' share of the total weight beside their share of the samples (what"
+        " uniform weights give); the effective sample size of the weights over the number of samples. Means"
+        " over seeds.",
+        "",
+        tabulate(rows, header, tablefmt="github"),
+        "",
+    ]
+
+
 def _diagnostics_section(ranked, agents, folder: Path) -> list[str]:
     """NOPE's weights and critic over training, from the ranked results' training logs: does the
     effective sample size stay up, and has the critic's spread stopped growing?"""
     from safeneg_bench.leaderboard.curves import diagnostics_figure, training_diagnostics
 
     diagnostics = training_diagnostics(ranked)
+    weights = _weights_table(ranked)
     if not diagnostics:
-        return []
+        return ["## Training diagnostics", "", *weights] if weights else []
     figure = diagnostics_figure(diagnostics, agents, folder / "training_diagnostics.png")
     rows = []
     for (task, agent), series in sorted(diagnostics.items()):
@@ -438,6 +485,7 @@ def _diagnostics_section(ranked, agents, folder: Path) -> list[str]:
         "",
         f"![training diagnostics]({figure.name})",
         "",
+        *weights,
     ]
 
 
