@@ -403,7 +403,7 @@ def _weights_table(ranked) -> list[str]:
     groups = defaultdict(list)
     for run in ranked:
         if run.weight_diagnostics:
-            groups[(run.task, run.label)].append(run.weight_diagnostics)
+            groups[(run.task, run.agent)].append(run.weight_diagnostics)
     if not groups:
         return []
 
@@ -438,7 +438,7 @@ def _weights_table(ranked) -> list[str]:
         " uniform weights give); the effective sample size of the weights over the number of samples. Means"
         " over seeds.",
         "",
-        tabulate(rows, header, tablefmt="github"),
+        tabulate(rows, header, tablefmt="github", disable_numparse=True),
         "",
     ]
 

@@ -54,6 +54,9 @@ class Run:
     path: Path | None = None  # the result file it was read from
     target: str = ""  # the agent's class, "module:attr" or "file.py:attr"
     config: dict = dataclass_field(default_factory=dict)  # the agent's config as the result records it
+    # The agent's training weights scored against D_U's hidden labels (runs/weight_diagnostics.py);
+    # empty for an agent that does not report them.
+    weight_diagnostics: dict = dataclass_field(default_factory=dict)
 
 
 def load_runs(runs_dir: str | os.PathLike) -> list[Run]:
@@ -212,4 +215,5 @@ def _run(result: Result, split: SplitConfig, reference: Result, unchecked: tuple
         path,
         result.agent_target,
         result.config,
+        result.weight_diagnostics,
     )
