@@ -18,6 +18,8 @@ from gymnasium.spaces import Box
 from safeneg_bench.data.pool import TrajectoryPool
 from safeneg_bench.data.splits import Split
 
+STEP_FIELDS = ("observations", "actions", "next_observations", "terminals", "timeouts")
+
 
 def _owned(array: np.ndarray) -> np.ndarray:
     copy = np.array(array, dtype=np.float32, copy=True)
@@ -56,6 +58,15 @@ class Trajectories:
     @property
     def num_trajectories(self) -> int:
         return len(self.starts)
+
+    def subset(self, trajectories: np.ndarray) -> Trajectories:
+        """The trajectories at these indices (in this order), as a view of their own."""
+        trajectories = np.asarray(trajectories, dtype=np.int64)
+        lengths = self.lengths[trajectories]
+        rows = np.concatenate([np.arange(a, a + n) for a, n in zip(self.starts[trajectories], lengths)])
+        starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+        step = {key: _owned(getattr(self, key)[rows]) for key in STEP_FIELDS}
+        return Trajectories(**step, starts=starts, lengths=lengths)
 
     def sample_steps(self, rng: np.random.Generator, batch_size: int) -> np.ndarray:
         """Row indices of a uniform batch of steps."""
@@ -99,15 +110,8 @@ def _trajectories(pool: TrajectoryPool, trajectories: np.ndarray) -> Trajectorie
     rows = pool.step_indices(trajectories)
     lengths = pool.lengths[trajectories].astype(np.int64)
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
-    return Trajectories(
-        observations=_owned(pool.observations[rows]),
-        actions=_owned(pool.actions[rows]),
-        next_observations=_owned(pool.next_observations[rows]),
-        terminals=_owned(pool.terminals[rows]),
-        timeouts=_owned(pool.timeouts[rows]),
-        starts=starts,
-        lengths=lengths,
-    )
+    step = {key: _owned(getattr(pool, key)[rows]) for key in STEP_FIELDS}
+    return Trajectories(**step, starts=starts, lengths=lengths)
 
 
 def _spaces(pool: TrajectoryPool) -> tuple[Box, Box]:

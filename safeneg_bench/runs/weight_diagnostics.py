@@ -15,7 +15,10 @@ from. Each sample is labelled by its trajectory's hidden label (preferred or not
   D_U the weighted loss still learns from).
 
 Since training draws D_U's rows uniformly (segments start at a uniform row), these are the
-weighted loss's own proportions. AUCs are None where D_U holds one label only.
+weighted loss's own proportions. AUCs are None where D_U holds one label only. They are computed
+on at most :data:`MAX_TRAJECTORIES` of D_U's trajectories, spread evenly over it: all of a 500-
+trajectory D_U of 1000 steps costs 12-19 s a seed, more than a demo's job can spare, and a rank
+statistic and two shares need far fewer samples.
 """
 
 from __future__ import annotations
@@ -25,6 +28,8 @@ import numpy as np
 from safeneg_bench.agents.diagnostics import auc
 from safeneg_bench.agents.process import AgentProcess
 from safeneg_bench.data.views import Trajectories
+
+MAX_TRAJECTORIES = 50
 
 
 def weight_scores(weights: np.ndarray, preferred: np.ndarray, energies: np.ndarray | None = None) -> dict:
@@ -52,5 +57,8 @@ def weight_diagnostics(agent: AgentProcess, union: Trajectories, preferred: np.n
         return {}
     if len(preferred) != union.num_trajectories:
         raise ValueError(f"{len(preferred)} labels for a view of {union.num_trajectories} trajectories")
-    reply = agent.training_weights(union, seed_index)
-    return weight_scores(reply["weights"], np.repeat(preferred, union.lengths), reply.get("energies"))
+    chosen = np.unique(np.linspace(0, union.num_trajectories - 1, min(MAX_TRAJECTORIES, union.num_trajectories)))
+    chosen = chosen.round().astype(np.int64)
+    sample = union.subset(chosen)
+    reply = agent.training_weights(sample, seed_index)
+    return weight_scores(reply["weights"], np.repeat(preferred[chosen], sample.lengths), reply.get("energies"))
