@@ -45,15 +45,21 @@ def recorded_agent(path: Path, result: Result) -> AgentEntry:
     return entry
 
 
-def verify_result(path: str | Path, tolerance: float = 0.0) -> str | None:
-    """None when the result replays, else a one-line reason."""
-    path = Path(path)
+def _finished_result(path: Path, verb: str) -> Result | str:
+    """The result at ``path``, or why there is nothing to ``verb`` (unreadable, or failed)."""
     try:
         result = read_result(path)
     except ResultError as err:
         return str(err)
-    if result.status != "ok":
-        return f"{path}: a failed result has nothing to replay"
+    return result if result.status == "ok" else f"{path}: a failed result has nothing to {verb}"
+
+
+def verify_result(path: str | Path, tolerance: float = 0.0) -> str | None:
+    """None when the result replays, else a one-line reason."""
+    path = Path(path)
+    result = _finished_result(path, "replay")
+    if isinstance(result, str):
+        return result
     checkpoint = path.with_name(result.checkpoint or "")
     if not result.checkpoint or not checkpoint.is_file():
         return f"{path}: its checkpoint {checkpoint.name!r} is not beside it"
@@ -98,12 +104,9 @@ def retrain_result(path: str | Path, tolerance: float = 0.0) -> str | None:
     task, split, seed, profile, pool recipe), gives its episodes; else a one-line reason. It takes
     the result's recorded training time again, and builds its pool if the cache lacks it."""
     path = Path(path)
-    try:
-        result = read_result(path)
-    except ResultError as err:
-        return str(err)
-    if result.status != "ok":
-        return f"{path}: a failed result has nothing to retrain"
+    result = _finished_result(path, "retrain")
+    if isinstance(result, str):
+        return result
     try:
         entry = recorded_agent(path, result)
     except UnknownAgentError as err:
