@@ -57,11 +57,11 @@ class Trainer(SeedStack):
     def prepare(self, data: list[AgentData], updates: int) -> None:
         """Networks, optimizers and samplers for ``updates`` updates on ``data`` (one
         :class:`AgentData` per seed of ``self.seeds``)."""
-        raise NotImplementedError
+        raise NotImplementedError(f"{type(self).__name__} trains with Trainer but defines no prepare")
 
     def update(self, step: int) -> dict[str, torch.Tensor]:
         """Update ``step`` (1-based) of every seed; returns the per-seed values [K] to log."""
-        raise NotImplementedError
+        raise NotImplementedError(f"{type(self).__name__} trains with Trainer but defines no update")
 
     def start(self, data: list[AgentData], seeds: Sequence[int], updates: int, device: str = "cpu") -> None:
         """Seeding and ``prepare``: what ``fit_seeds`` does before its first update."""

@@ -33,15 +33,16 @@ from safeneg_bench.runs.runner import Job, RunSettings, run_job
 from safeneg_bench.tasks import get_task
 
 
-def recorded_agent(path: Path, result: Result) -> AgentEntry:
-    """The agent a result came from: its registered name, else the file or module it names.
-    ValueError (one line) when that name now means other code than the result's."""
+def recorded_agent(path: Path, result: Result) -> AgentEntry | str:
+    """The agent a result came from (its registered name, else the file or module it names), or
+    one line saying why not: unknown here, or the name now means other code than the result's."""
     known = {e.name for e in list_agents()}
-    entry = resolve_agent(result.agent if result.agent in known else result.agent_target)
+    try:
+        entry = resolve_agent(result.agent if result.agent in known else result.agent_target)
+    except UnknownAgentError as err:
+        return f"{path}: {err}"
     if entry.target != result.agent_target:
-        raise ValueError(
-            f"{path}: agent {result.agent!r} is now {entry.target!r}; the result came from {result.agent_target!r}"
-        )
+        return f"{path}: agent {result.agent!r} is now {entry.target!r}; the result came from {result.agent_target!r}"
     return entry
 
 
@@ -63,12 +64,9 @@ def verify_result(path: str | Path, tolerance: float = 0.0) -> str | None:
     checkpoint = path.with_name(result.checkpoint or "")
     if not result.checkpoint or not checkpoint.is_file():
         return f"{path}: its checkpoint {checkpoint.name!r} is not beside it"
-    try:
-        entry = recorded_agent(path, result)
-    except UnknownAgentError as err:
-        return f"{path}: replay failed (UnknownAgentError: {err})"
-    except ValueError as err:
-        return str(err)
+    entry = recorded_agent(path, result)
+    if isinstance(entry, str):
+        return entry
     try:
         with AgentProcess(entry.target, result.overrides) as agent:  # agent code stays out of this process
             agent.load(checkpoint)
@@ -107,12 +105,9 @@ def retrain_result(path: str | Path, tolerance: float = 0.0) -> str | None:
     result = _finished_result(path, "retrain")
     if isinstance(result, str):
         return result
-    try:
-        entry = recorded_agent(path, result)
-    except UnknownAgentError as err:
-        return f"{path}: {err}"
-    except ValueError as err:
-        return str(err)
+    entry = recorded_agent(path, result)
+    if isinstance(entry, str):
+        return entry
     dataset = result.dataset
     if dataset.file:
         return f"{path}: trained on the pool file {dataset.file!r}; a retrain rebuilds pools from recipes only"
