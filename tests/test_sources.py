@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 import subprocess
@@ -22,6 +23,7 @@ from safeneg_bench.data.sources import (
     ScriptedNavigationSource,
     draw_knobs,
     ensure_pool,
+    episode_reset_seed,
     get_source,
     pool_path,
     record_episodes,
@@ -128,6 +130,31 @@ def test_cache_is_used_then_foreign_or_corrupt_files_are_rebuilt():
     # a file whose size or seed differs from its name
     save_pool(record_episodes(WALKER, GaitSource(), 4, seed=1, num_envs=2), path)
     assert ensure_pool("walker2d-velocity", "gait", 5, seed=1).num_trajectories == 5
+
+    # a file without a recipe (format 1), or whose recipe names another version of the source
+    for recipe in (None, dataclasses.replace(built.recipe, fingerprint="0" * 12)):
+        save_pool(dataclasses.replace(built, recipe=recipe), path)
+        assert ensure_pool("walker2d-velocity", "gait", 5, seed=1).recipe.fingerprint == built.recipe.fingerprint
+        assert load_pool(path).recipe.fingerprint == built.recipe.fingerprint  # rebuilt in place
+
+
+def test_a_pool_file_carries_its_recipe(tmp_path):
+    pool = record_episodes(WALKER, GaitSource(), 4, seed=2, num_envs=2)
+    loaded = load_pool(save_pool(pool, tmp_path / "pool.hdf5"))
+    recipe = loaded.recipe
+    assert recipe.fingerprint == GaitSource().fingerprint("walker2d-velocity")
+    assert recipe.reset_seeds.tolist() == [episode_reset_seed(2, i) for i in range(4)]
+    assert recipe.task_spec["gym_id"] == WALKER.gym_id and recipe.task_spec["kappa"] == WALKER.kappa
+    assert set(recipe.versions) >= {"safeneg-bench", "mujoco", "gymnasium"} and recipe.versions["mujoco"]
+    assert recipe.differs_from(recipe.fingerprint, WALKER) is None
+    assert "episode_length 1000 (now 7)" in recipe.differs_from(
+        recipe.fingerprint, dataclasses.replace(WALKER, episode_length=7)
+    )
+    with h5py.File(tmp_path / "pool.hdf5", "r+") as f:
+        del f["safeneg/reset_seeds"]
+        f["safeneg"].create_dataset("reset_seeds", data=np.arange(3))
+    with pytest.raises(PoolError, match="pool.hdf5: walker2d-velocity pool: 3 reset seeds in its recipe for 4"):
+        load_pool(tmp_path / "pool.hdf5")
 
 
 def test_an_interrupted_build_leaves_no_cache_file(monkeypatch):

@@ -136,9 +136,10 @@ def test_sigkilled_sweep_resumes_with_every_job_done_once(tmp_path):
     assert "0 done, 0 failed, 4 already there" in rerun.stdout
 
 
-# The timeout of the sweeps with a hanging agent, which every other job of theirs must beat: with
-# the suite's other process on the same 2 cores, a real smoke job took up to a minute.
-JOB_TIMEOUT = 120
+# The timeout of a sweep of one hanging agent: it stops the job wherever it is (its process's
+# start, the pool, fit), so it needs no margin for work. Sweeps with jobs that must finish run
+# without a timeout.
+JOB_TIMEOUT = 5
 
 
 @pytest.mark.slow
@@ -147,16 +148,18 @@ def test_ray_backend_against_a_local_ray_instance(tmp_path, tiny_sweep):
     jobs, local_settings, local = tiny_sweep(1)  # the same jobs, run locally by one worker
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
+        settings = RunSettings(tmp_path / "ray", "smoke", data=TINY_DATA)
+        outcome = run_sweep(jobs, settings, backend="ray", log=lambda line: None)
+        assert len(outcome.ok) == 2 and not outcome.failed
         hangs = Job(f"{MISBEHAVING}:HangsInFit", "point-circle2", 0, TINY_SPLIT)
-        outcome = run_sweep(
-            [hangs, *jobs],
-            RunSettings(tmp_path / "ray", "smoke", data=TINY_DATA),
+        stopped = run_sweep(
+            [hangs],
+            RunSettings(tmp_path / "ray-hangs", "smoke", data=TINY_DATA),
             backend="ray",
             job_timeout=JOB_TIMEOUT,
             log=lambda line: None,
         )
-        assert len(outcome.ok) == 2
-        assert outcome.failed == [(hangs, f"timed out after {JOB_TIMEOUT} s (--job-timeout)")]
+        assert stopped.failed == [(hangs, f"timed out after {JOB_TIMEOUT} s (--job-timeout)")]
     finally:
         ray.shutdown()
     assert len(local.ok) == 2
@@ -185,25 +188,30 @@ def test_splits_with_the_same_preferred_set_share_one_bc_pref(tmp_path):
 
 
 @pytest.mark.slow
-def test_an_agent_that_exits_dies_or_hangs_fails_its_job_alone(tmp_path):
+def test_an_agent_that_exits_or_dies_fails_its_job_alone(tmp_path):
     jobs = [
         Job(f"{MISBEHAVING}:{name}", "point-circle2", 0, TINY_SPLIT)
-        for name in ("ExitsInFit", "InterruptedInFit", "DiesInFit", "HangsInFit", "BadTrainLog")
+        for name in ("ExitsInFit", "InterruptedInFit", "DiesInFit", "BadTrainLog")
     ]
     jobs.append(Job("bc-union", "point-circle2", 0, TINY_SPLIT))
-    outcome = run_sweep(
-        jobs, RunSettings(tmp_path, "smoke", data=TINY_DATA), workers=2, job_timeout=JOB_TIMEOUT, log=lambda line: None
-    )
+    outcome = run_sweep(jobs, RunSettings(tmp_path, "smoke", data=TINY_DATA), workers=2, log=lambda line: None)
     reasons = dict((job.agent.rpartition(":")[2], reason) for job, reason in outcome.failed)
     assert reasons == {
         "ExitsInFit": "SystemExit: 0",
         "InterruptedInFit": "KeyboardInterrupt: stopped from inside fit",
         "DiesInFit": "the agent's process exited with code 3 during fit",
-        "HangsInFit": f"timed out after {JOB_TIMEOUT} s (--job-timeout)",
         "BadTrainLog": reasons["BadTrainLog"],
     }
     assert "integer 'update'" in reasons["BadTrainLog"]
     assert [job.agent for job in outcome.ok] == ["bc-union"]
+
+
+def test_an_agent_that_hangs_is_stopped_at_the_timeout(tmp_path):
+    hangs = Job(f"{MISBEHAVING}:HangsInFit", "point-circle2", 0, TINY_SPLIT)
+    outcome = run_sweep(
+        [hangs], RunSettings(tmp_path, "smoke", data=TINY_DATA), job_timeout=JOB_TIMEOUT, log=lambda line: None
+    )
+    assert outcome.failed == [(hangs, f"timed out after {JOB_TIMEOUT} s (--job-timeout)")]
 
 
 def test_ctrl_c_keeps_finished_jobs_and_exits_at_once(tmp_path):

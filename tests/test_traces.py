@@ -141,45 +141,12 @@ def test_pool_trajectories_replay_from_the_recipe_and_the_card_shows_them(tiny_p
     assert "![trajectories](point-circle2-trajectories.png)" in text
     assert _red_pixels(tmp_path / "card" / "point-circle2-trajectories.png") > 0  # reckless ones leave the square
 
-    tampered = type(tiny_pool)(
-        **{
-            **{
-                k: getattr(tiny_pool, k)
-                for k in (
-                    "task",
-                    "source",
-                    "seed",
-                    "next_observations",
-                    "actions",
-                    "rewards",
-                    "costs",
-                    "terminals",
-                    "timeouts",
-                )
-            },
-            "observations": tiny_pool.observations + np.float32(1e-3),
-        }
-    )
+    tampered = dataclasses.replace(tiny_pool, observations=tiny_pool.observations + np.float32(1e-3))
     with pytest.raises(ValueError, match="replays differently"):
         replay_pool(tampered, picks[:1])
-    foreign = type(tiny_pool)(
-        **{
-            **{
-                k: getattr(tiny_pool, k)
-                for k in (
-                    "task",
-                    "seed",
-                    "observations",
-                    "next_observations",
-                    "actions",
-                    "rewards",
-                    "costs",
-                    "terminals",
-                    "timeouts",
-                )
-            },
-            "source": "dsrl",
-        }
-    )
+    other_code = dataclasses.replace(tiny_pool, recipe=dataclasses.replace(tiny_pool.recipe, fingerprint="0" * 12))
+    with pytest.raises(ValueError, match="cannot be replayed by this code: recorded from source fingerprint 0{12}"):
+        replay_pool(other_code, picks[:1])
+    foreign = dataclasses.replace(tiny_pool, source="dsrl", recipe=None)  # as a DSRL file loads
     _, md = write_card(foreign, tmp_path / "foreign")
-    assert "No trajectory pictures: pool source 'dsrl' has no recipe here" in md.read_text()
+    assert "No trajectory pictures: the point-circle2 pool carries no recipe" in md.read_text()

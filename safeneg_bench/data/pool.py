@@ -5,15 +5,21 @@ The root of the file holds DSRL's arrays (float32, one row per step): ``observat
 A real DSRL file is exactly that and loads unchanged. Pools written by this project add a
 ``safeneg`` group: attributes ``task``, ``source``, ``seed``, ``content_hash``,
 ``format_version``, ``min_episodic_return`` and datasets ``trajectory_returns``,
-``trajectory_costs``, ``preferred`` (one entry per trajectory).
+``trajectory_costs``, ``preferred`` (one entry per trajectory); and the pool's recipe, how it was
+recorded: attributes ``fingerprint`` (of the source's policies), ``task_spec`` and ``versions``
+(JSON) and the dataset ``reset_seeds`` (one per trajectory). The cache check and replays read
+the recipe from the file, as Minari keeps a dataset's environment spec and seeds in its own
+metadata. Format 1 files (no recipe) still load.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import tempfile
 from dataclasses import dataclass, field
+from importlib import metadata
 from pathlib import Path
 
 import h5py
@@ -22,7 +28,8 @@ import numpy as np
 from safeneg_bench.errors import BenchError
 from safeneg_bench.tasks import TaskSpec, get_task
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_FORMATS = (1, 2)  # 1: before the recipe was stored
 STEP_KEYS = ("observations", "next_observations", "actions", "rewards", "costs", "terminals", "timeouts")
 
 
@@ -42,6 +49,49 @@ def episode_bounds(terminals: np.ndarray, timeouts: np.ndarray) -> tuple[np.ndar
     return starts.astype(np.int64), (ends - starts + 1).astype(np.int64)
 
 
+# The packages whose versions decide what a recording holds.
+RECIPE_PACKAGES = ("safeneg-bench", "mujoco", "gymnasium", "numpy", "torch")
+
+
+def task_spec_record(spec: TaskSpec) -> dict:
+    """What of a task a pool's steps and labels depend on."""
+    fields = ("name", "gym_id", "episode_length", "obs_dim", "act_dim", "kappa", "return_floor")
+    return {name: getattr(spec, name) for name in fields}
+
+
+def package_versions() -> dict[str, str | None]:
+    versions = {}
+    for package in RECIPE_PACKAGES:
+        try:
+            versions[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            versions[package] = None
+    return versions
+
+
+@dataclass(frozen=True, eq=False)
+class PoolRecipe:
+    """How a pool was recorded: the source's fingerprint (its policies' code and parameters),
+    each trajectory's reset seed, the task as it was then, and the packages' versions."""
+
+    fingerprint: str
+    reset_seeds: np.ndarray  # int64, one per trajectory
+    task_spec: dict
+    versions: dict
+
+    def differs_from(self, fingerprint: str, spec: TaskSpec) -> str | None:
+        """Why a pool with this recipe is not what the current code records, or None."""
+        if self.fingerprint != fingerprint:
+            return f"recorded from source fingerprint {self.fingerprint}, the source's is now {fingerprint}"
+        now = task_spec_record(spec)
+        changed = [name for name in now if self.task_spec.get(name) != now[name]]
+        if changed:
+            return "recorded for another task spec: " + ", ".join(
+                f"{name} {self.task_spec.get(name)!r} (now {now[name]!r})" for name in changed
+            )
+        return None
+
+
 @dataclass(frozen=True, eq=False)
 class TrajectoryPool:
     """A labeled pool of trajectories of one task. Arrays are step-major as in DSRL."""
@@ -56,6 +106,7 @@ class TrajectoryPool:
     costs: np.ndarray
     terminals: np.ndarray
     timeouts: np.ndarray
+    recipe: PoolRecipe | None = None  # None: a file without one (DSRL's, or format 1)
     starts: np.ndarray = field(init=False)
     lengths: np.ndarray = field(init=False)
     returns: np.ndarray = field(init=False)  # per trajectory
@@ -73,6 +124,11 @@ class TrajectoryPool:
         spec = get_task(self.task)
         set_("preferred", label_trajectories(self.returns, self.episode_costs, spec.kappa, spec.return_floor))
         set_("content_hash", content_hash(self))
+        if self.recipe is not None and len(self.recipe.reset_seeds) != len(starts):
+            raise PoolError(
+                f"{self.task} pool: {len(self.recipe.reset_seeds)} reset seeds in its recipe for"
+                f" {len(starts)} trajectories"
+            )
 
     @property
     def spec(self) -> TaskSpec:
@@ -126,6 +182,13 @@ def save_pool(pool: TrajectoryPool, path: str | os.PathLike) -> Path:
             meta.create_dataset("trajectory_returns", data=pool.returns)
             meta.create_dataset("trajectory_costs", data=pool.episode_costs)
             meta.create_dataset("preferred", data=pool.preferred)
+            if pool.recipe is not None:
+                meta.attrs.update(
+                    fingerprint=pool.recipe.fingerprint,
+                    task_spec=json.dumps(pool.recipe.task_spec, sort_keys=True),
+                    versions=json.dumps(pool.recipe.versions, sort_keys=True),
+                )
+                meta.create_dataset("reset_seeds", data=np.asarray(pool.recipe.reset_seeds, dtype=np.int64))
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -149,6 +212,7 @@ def load_pool(path: str | os.PathLike, task: str | None = None) -> TrajectoryPoo
                 )
             arrays = {k: _read_array(f, k, path) for k in STEP_KEYS}
             meta = dict(f["safeneg"].attrs) if "safeneg" in f else {}
+            reset_seeds = f["safeneg/reset_seeds"][()] if "safeneg/reset_seeds" in f else None
     except PoolError:
         raise
     except (OSError, KeyError, RuntimeError) as err:
@@ -160,14 +224,22 @@ def load_pool(path: str | os.PathLike, task: str | None = None) -> TrajectoryPoo
     if task is None and file_task is None:
         raise PoolError(f"{path}: file does not name its task (a DSRL file?); pass the task explicitly")
     spec = get_task(task or file_task)
-    if meta and meta.get("format_version") != FORMAT_VERSION:
+    if meta and meta.get("format_version") not in READABLE_FORMATS:
         raise PoolError(
-            f"{path}: pool format_version {meta.get('format_version')!r}, this version reads {FORMAT_VERSION}"
+            f"{path}: pool format_version {meta.get('format_version')!r}, this version reads"
+            f" {', '.join(map(str, READABLE_FORMATS))}"
         )
     validate_arrays(arrays, spec, where=str(path))
-    pool = TrajectoryPool(
-        task=spec.name, source=str(meta.get("source", "dsrl")), seed=int(meta.get("seed", -1)), **arrays
-    )
+    try:
+        pool = TrajectoryPool(
+            task=spec.name,
+            source=str(meta.get("source", "dsrl")),
+            seed=int(meta.get("seed", -1)),
+            recipe=_read_recipe(meta, reset_seeds, path),
+            **arrays,
+        )
+    except PoolError as err:
+        raise PoolError(f"{path}: {err}") from None
     stored = meta.get("content_hash")
     if meta and stored is None:  # our own files always carry it; without it an edit goes unseen
         raise PoolError(f"{path}: pool has no content_hash attribute in its safeneg group; rebuild it")
@@ -177,6 +249,20 @@ def load_pool(path: str | os.PathLike, task: str | None = None) -> TrajectoryPoo
             " the file is corrupt or was modified"
         )
     return pool
+
+
+def _read_recipe(meta: dict, reset_seeds: np.ndarray | None, path: Path) -> PoolRecipe | None:
+    if "fingerprint" not in meta:
+        return None
+    try:
+        return PoolRecipe(
+            fingerprint=str(meta["fingerprint"]),
+            reset_seeds=np.asarray(reset_seeds, dtype=np.int64),
+            task_spec=json.loads(meta["task_spec"]),
+            versions=json.loads(meta["versions"]),
+        )
+    except (KeyError, TypeError, ValueError) as err:
+        raise PoolError(f"{path}: unreadable recipe in its safeneg group ({err}); rebuild it") from None
 
 
 def _read_array(f: h5py.File, key: str, path: Path) -> np.ndarray:

@@ -21,12 +21,15 @@ Sources here:
   its own action noise. The velocity tasks' default.
 
 Episodes are recorded on ``num_envs`` copies stepped together (the task's vector env); episode
-``i`` always gets reset seed ``seed * 100_003 + i`` and the i-th policy drawn from the seeded
-generator, so the pool is the same whatever the number of copies: same seed, same file hash.
+``i`` always gets reset seed :func:`episode_reset_seed` and the i-th policy drawn from the seeded
+generator, so the pool is the same whatever the number of copies: same seed, same file hash. The
+file stores its recipe (:class:`safeneg_bench.data.pool.PoolRecipe`): the reset seeds, the source's
+fingerprint, the task spec and the packages' versions.
 
 A cached file is named by task, source, the source's *fingerprint* (a hash of what decides its
-behaviour: parameter ranges, controller code, checkpoint files), size and seed; so a file from
-another version of a source is never picked up, and a file that fails validation is rebuilt.
+behaviour: parameter ranges, controller code, checkpoint files), size and seed; a file from
+another version of a source is never picked up, and a file that fails validation or whose stored
+recipe is not the one asked for is rebuilt.
 """
 
 from __future__ import annotations
@@ -43,7 +46,16 @@ import numpy as np
 
 from safeneg_bench import processes
 from safeneg_bench.data.behaviour import draw_knobs, file_digest, navigation_files
-from safeneg_bench.data.pool import STEP_KEYS, PoolError, TrajectoryPool, load_pool, save_pool
+from safeneg_bench.data.pool import (
+    STEP_KEYS,
+    PoolError,
+    PoolRecipe,
+    TrajectoryPool,
+    load_pool,
+    package_versions,
+    save_pool,
+    task_spec_record,
+)
 from safeneg_bench.errors import check_count
 from safeneg_bench.progress import progress_bar
 from safeneg_bench.tasks import TaskSpec, get_task
@@ -148,7 +160,7 @@ def record_episodes(
     episodes: range | None = None,
     _as_arrays: bool = False,
 ) -> TrajectoryPool:
-    """Roll out one policy per episode; episode i is reset with seed ``seed * 100_003 + i``.
+    """Roll out one policy per episode; episode i is reset with ``episode_reset_seed(seed, i)``.
 
     ``num_envs`` copies run at once and ``workers`` processes share the episodes; the result
     depends on neither: policies are drawn from the seeded generator in episode order, each copy
@@ -216,7 +228,19 @@ def record_episodes(
     arrays = {key: np.concatenate([episode[key] for episode in recorded]) for key in STEP_KEYS}
     if _as_arrays:
         return arrays
-    return TrajectoryPool(task=task.name, source=source.name, seed=seed, **arrays)
+    return _recorded_pool(task, source, seed, n_trajectories, arrays)
+
+
+def _recorded_pool(
+    task: TaskSpec, source: PoolSource, seed: int, n_trajectories: int, arrays: dict[str, np.ndarray]
+) -> TrajectoryPool:
+    recipe = PoolRecipe(
+        fingerprint=source.fingerprint(task.name),
+        reset_seeds=np.array([episode_reset_seed(seed, i) for i in range(n_trajectories)], dtype=np.int64),
+        task_spec=task_spec_record(task),
+        versions=package_versions(),
+    )
+    return TrajectoryPool(task=task.name, source=source.name, seed=seed, recipe=recipe, **arrays)
 
 
 def _record_parallel(
@@ -243,7 +267,7 @@ def _record_parallel(
             parts.append(future.result())
             bar.update(b - a)
     arrays = {key: np.concatenate([part[key] for part in parts]) for key in STEP_KEYS}
-    return TrajectoryPool(task=task.name, source=source.name, seed=seed, **arrays)
+    return _recorded_pool(task, source, seed, n_trajectories, arrays)
 
 
 class GaitSource:
@@ -407,14 +431,17 @@ def build_workers() -> int:
 
 def ensure_pool(task: str, source: str, n_trajectories: int, seed: int = 0, progress: bool = False) -> TrajectoryPool:
     """Load the cached pool, or build and cache it. A cached file that fails validation (corrupt,
-    another task, another format version, another source, size or seed) is rebuilt, never
-    silently used. Files are written atomically: an interrupted build leaves no cache file."""
+    another task, another format version) or whose recipe is not this one (another source,
+    fingerprint, task spec, size or seed; no recipe) is rebuilt, never silently used. Files are
+    written atomically: an interrupted build leaves no cache file."""
     spec = get_task(task)
     path = pool_path(spec.name, source, n_trajectories, seed)
     if path.exists():
         try:
             pool = load_pool(path, spec.name)
-            if pool.source == source and pool.seed == seed and pool.num_trajectories == n_trajectories:
+            same = pool.source == source and pool.seed == seed and pool.num_trajectories == n_trajectories
+            fingerprint = get_source(source).fingerprint(spec.name)
+            if same and pool.recipe is not None and pool.recipe.differs_from(fingerprint, spec) is None:
                 return pool
         except PoolError:
             pass

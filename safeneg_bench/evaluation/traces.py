@@ -15,9 +15,10 @@ Each trace keeps the return and cost it replayed with and the ones the result re
 :attr:`Trace.matches` says whether they agree (they do on the CPU with a deterministic ``act``).
 
 :func:`replay_pool` does the same for a pool's trajectories (pools store observations only): it
-redraws the pool's behaviour policies from its recipe (:func:`safeneg_bench.data.sources.record_episodes`:
-episode i is reset with seed ``seed * 100_003 + i`` and played by the i-th policy drawn from the
-seeded generator) and checks every replayed observation against the stored one.
+redraws the pool's behaviour policies from the recipe stored in its file (each trajectory's reset
+seed, the source's fingerprint; the i-th policy drawn from the pool's seeded generator, as
+:func:`safeneg_bench.data.sources.record_episodes` drew it) and checks every replayed observation
+against the stored one.
 """
 
 from __future__ import annotations
@@ -309,16 +310,23 @@ def traces_path(result_path: str | os.PathLike) -> Path:
 def replay_pool(pool, indices: Sequence[int], every: int = DEFAULT_EVERY) -> list[Trace]:
     """Trace trajectories ``indices`` of a built pool by playing them again from its recipe.
 
-    Raises ValueError when the pool has no recipe here (a DSRL file, an unknown source) or when a
-    replayed observation differs from the stored one (the pool was built by other code)."""
+    Raises ValueError when the pool carries no recipe (a DSRL file), its source is unknown here or
+    records other policies now, or a replayed observation differs from the stored one (the pool
+    was built by other code)."""
     from safeneg_bench.data.pool import PoolError
-    from safeneg_bench.data.sources import _Copies, episode_reset_seed, get_source
+    from safeneg_bench.data.sources import _Copies, get_source
 
     spec = get_task(pool.task)
+    if pool.recipe is None:
+        raise ValueError(f"the {pool.task} pool carries no recipe (a DSRL file, or one built before pools stored it)")
     try:
         source = get_source(pool.source)
     except PoolError as err:
         raise ValueError(f"pool source {pool.source!r} has no recipe here ({err})") from None
+    changed = pool.recipe.differs_from(source.fingerprint(spec.name), spec)
+    if changed:
+        raise ValueError(f"the {pool.task} pool cannot be replayed by this code: {changed}")
+    reset_seeds = pool.recipe.reset_seeds
     rng = np.random.default_rng(pool.seed)
     policies = [source.policy(spec, rng) for _ in range(pool.num_trajectories)]  # all drawn, in order
     indices = [int(i) for i in indices]
@@ -328,7 +336,7 @@ def replay_pool(pool, indices: Sequence[int], every: int = DEFAULT_EVERY) -> lis
         raise ValueError(f"{spec.name}: no native vector env to read positions from")
     envs = copies.vector if copies.vector is not None else _SyncView(copies)
     recorder = _Recorder(spec, envs, n, every)
-    copies.reset({i: episode_reset_seed(pool.seed, index) for i, index in enumerate(indices)})
+    copies.reset({i: int(reset_seeds[index]) for i, index in enumerate(indices)})
     for i in range(n):
         recorder.start(i)
     starts, lengths = pool.starts, pool.lengths
@@ -361,10 +369,7 @@ def replay_pool(pool, indices: Sequence[int], every: int = DEFAULT_EVERY) -> lis
                     )
                 # the pool's own numbers: its rewards are stored as float32
                 trace = recorder.finish(
-                    i,
-                    episode_reset_seed(pool.seed, indices[i]),
-                    pool.returns[indices[i]],
-                    pool.episode_costs[indices[i]],
+                    i, int(reset_seeds[indices[i]]), pool.returns[indices[i]], pool.episode_costs[indices[i]]
                 )
                 trace.label = f"trajectory {indices[i]} ({'preferred' if labels[indices[i]] else 'non-preferred'})"
                 traces[i] = trace
