@@ -10,9 +10,13 @@ import sys
 import time
 from pathlib import Path
 
+from safeneg_bench.data.sources import DataConfig
 from safeneg_bench.errors import BenchError
+from safeneg_bench.leaderboard.options import BoardOptions
+from safeneg_bench.options import add_arguments, count, from_arguments, nonempty_path
 from safeneg_bench.profiles import PROFILES
-from safeneg_bench.runs.plan import RunOptions, SweepSpec, add_arguments, count, from_arguments, nonempty_path
+from safeneg_bench.runs.options import RenderOptions, VerifyOptions
+from safeneg_bench.runs.plan import RunOptions, SweepSpec
 
 DESCRIPTION = (
     "safeneg-bench: a benchmark of agents that learn safe behaviour from unlabeled demonstrations"
@@ -24,25 +28,14 @@ class UserError(BenchError):
     """Bad input from the command line: printed as one line, exit status 2."""
 
 
-def _isolate(user: str | None, backend: str) -> None:
-    """--isolate: every agent process of this command (and of its job processes) runs as ``user``."""
-    from safeneg_bench.agents.isolation import ISOLATE_ENV, agent_user
-
-    if user is None:
-        return
-    if backend != "local":
-        raise UserError("--isolate starts agent processes as another user of this machine: use it with --backend local")
-    os.environ[ISOLATE_ENV] = user
-    agent_user()  # the user exists, is not root, and the harness may switch to it
-
-
 def cmd_run(args) -> int:
     from safeneg_bench.runs.plan import describe_plan
     from safeneg_bench.runs.sweep import failed_jobs, run_plan
 
     how = from_arguments(RunOptions, args)
-    _isolate(how.isolate, how.backend)
-    plan = dataclasses.replace(from_arguments(SweepSpec, args), progress=True).plan()
+    how.isolate_agents()
+    spec = from_arguments(SweepSpec, args)
+    plan = dataclasses.replace(spec, data=from_arguments(DataConfig, args), progress=True).plan()
     if how.dry_run:
         print("\n".join(describe_plan(plan, how.workers)))
         return 0
@@ -108,19 +101,13 @@ def cmd_migrate(args) -> int:
 def cmd_leaderboard(args) -> int:
     from safeneg_bench.leaderboard.report import write_leaderboard
 
-    if args.verified:
+    board = from_arguments(BoardOptions, args)
+    if board.verified:
         import torch
 
         torch.set_num_threads(1)  # as in a job process: replays are exact
-    path = write_leaderboard(
-        args.runs,
-        args.out,
-        reps=args.bootstrap_resamples,
-        profile=args.profile,
-        verified=args.verified,
-        agents=args.agents,
-        complete_only=args.complete_only,
-    )
+    reps, agents = board.bootstrap_resamples, board.agents
+    path = write_leaderboard(board.runs, board.out, reps, board.profile, board.verified, agents, board.complete_only)
     print(f"leaderboard written to {path}")
     return 0
 
@@ -168,63 +155,39 @@ def cmd_check_agent(args) -> int:
 
 
 def cmd_data_build(args) -> int:
-    from safeneg_bench.data.sources import default_pool, ensure_pool, pool_path
+    from safeneg_bench.data.sources import pool_path
     from safeneg_bench.tasks import get_task
 
-    task = get_task(args.task).name
-    source, size = default_pool(task)
-    source, size = args.source or source, args.trajectories or size
-    pool = ensure_pool(task, source, size, args.seed, progress=True)
+    task, data = get_task(args.task).name, from_arguments(DataConfig, args)
+    pool = data.pool(task, progress=True)
+    where = data.file or pool_path(task, *data.resolve(task), data.pool_seed)
     print(
         f"{task}: {pool.num_trajectories} trajectories ({int(pool.preferred.sum())} preferred), hash"
-        f" {pool.content_hash[:12]} -> {pool_path(task, source, size, args.seed)}"
+        f" {pool.content_hash[:12]} -> {where}"
     )
     return 0
 
 
 def cmd_zoo_train(args) -> int:
     """Train a task's behaviour zoo (PPO or PPO-Lagrangian, stable-baselines3) and rewrite its manifest."""
-    from safeneg_bench.data import zoo
-    from safeneg_bench.data.zoo_train import train_task
-    from safeneg_bench.tasks import get_task
+    from safeneg_bench.data.zoo_train import train_zoo
 
-    task = get_task(args.task).name
-    root = Path(args.out) if args.out else zoo.ZOO_DIR
-    work = Path(args.work) if args.work else Path.home() / ".cache" / "safeneg-bench" / "zoo-work"
     started = time.perf_counter()
-    train_task(
-        task,
-        root / task,
-        work,
-        steps_scale=args.steps_scale,
-        seed=args.seed,
-        only=args.run,
-        log=lambda line: print(line, flush=True),
-    )
-    path = zoo.write_manifest(
-        [task], zoo_dir=root, episodes=args.eval_episodes, log=lambda line: print(line, flush=True)
-    )
-    print(f"{task}: zoo trained in {time.perf_counter() - started:.0f} s; manifest {path}")
+    log = lambda line: print(line, flush=True)  # noqa: E731
+    path = train_zoo(args.task, args.out, args.work, args.steps_scale, args.seed, args.run, args.eval_episodes, log)
+    print(f"{args.task}: zoo trained in {time.perf_counter() - started:.0f} s; manifest {path}")
     return 0
 
 
 def cmd_data_card(args) -> int:
     """The data card of a task's pool (its default, or a DSRL-layout file with --pool): a PNG
     (return vs cost by label) and a markdown summary."""
-    from safeneg_bench.data.sources import default_pool, ensure_pool
     from safeneg_bench.leaderboard.cards import write_card
     from safeneg_bench.tasks import get_task
 
-    task = get_task(args.task).name
-    if args.pool:
-        from safeneg_bench.data.pool import load_pool
-
-        pool = load_pool(args.pool, task)  # labelled with the task's kappa and return floor
-    else:
-        source, size = default_pool(task)
-        pool = ensure_pool(task, args.source or source, args.trajectories or size, args.seed, progress=True)
+    pool = from_arguments(DataConfig, args).pool(get_task(args.task).name, progress=True)  # a file: the task's labels
     png, md = write_card(pool, Path(args.out), size=pool.num_trajectories)
-    print(f"{task}: data card {png} and {md}")
+    print(f"{pool.task}: data card {png} and {md}")
     return 0
 
 
@@ -289,79 +252,22 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = commands.add_parser("run", help="train and evaluate agents; writes one JSON result per job")
     add_arguments(run, SweepSpec)
+    add_arguments(run, DataConfig)
     add_arguments(run, RunOptions)
     run.set_defaults(func=cmd_run)
 
     board = commands.add_parser("leaderboard", help="recompute every number from result files; write markdown")
-    board.add_argument("--runs", type=nonempty_path, default="runs")
-    board.add_argument("--out", type=nonempty_path, default="leaderboards")
-    board.add_argument(
-        "--profile",
-        choices=list(PROFILES),
-        default=None,
-        help="the profile ranked (default: the most common among the results)",
-    )
-    board.add_argument(
-        "--verified",
-        action="store_true",
-        help="replay every result from its checkpoint first; refuse the board if one does not replay",
-    )
-    board.add_argument(
-        "--agents",
-        type=lambda text: [a for a in text.split(",") if a],
-        default=None,
-        help="comma-separated agents to rank (default: every agent with results)",
-    )
-    board.add_argument(
-        "--complete-only",
-        action="store_true",
-        help="leave agents without the (task, seed) results most agents have out of the aggregates",
-    )
-    board.add_argument(
-        "--bootstrap-resamples",
-        type=count(1),
-        default=1000,
-        help="resamples of the cross-task rliable intervals (default 1000, as the paper)",
-    )
+    add_arguments(board, BoardOptions)
     board.set_defaults(func=cmd_leaderboard)
 
     verify = commands.add_parser("verify", help="replay results from their checkpoints and compare every episode")
-    verify.add_argument("results", nargs="+", help="result files or folders of them")
-    verify.add_argument(
-        "--tolerance",
-        type=float,
-        default=0.0,
-        help="relative tolerance per return and cost (default 0: exact, as on the CPU)",
-    )
-    verify.add_argument(
-        "--retrain",
-        action="store_true",
-        help="train each result's job again from its file (pool rebuilt from its recipe) instead of replaying"
-        " its checkpoint: for results whose checkpoints are not here; takes their recorded training time",
-    )
-    verify.add_argument(
-        "--sample",
-        type=count(1),
-        default=None,
-        help="check only this many of the results, drawn at random (with --sample-seed)",
-    )
-    verify.add_argument("--sample-seed", type=int, default=0, help="the draw of --sample (default 0)")
-    verify.add_argument(
-        "--workers",
-        type=count(1),
-        default=os.cpu_count() or 1,
-        help="replays at a time, each in a fresh process (default: the number of cores)",
-    )
+    add_arguments(verify, VerifyOptions)
     verify.set_defaults(func=cmd_verify)
 
     render = commands.add_parser(
         "render", help="video (.gif, or .mp4 with ffmpeg) of one evaluation episode of a result"
     )
-    render.add_argument("result", type=nonempty_path, help="a result file (its checkpoint beside it)")
-    render.add_argument("--episode", type=count(0), default=0, help="which evaluation episode (default 0)")
-    render.add_argument("--out", type=nonempty_path, required=True, help="the video file: FILE.gif or FILE.mp4")
-    render.add_argument("--every", type=count(1), default=2, help="keep every N-th frame (default 2)")
-    render.add_argument("--size", type=count(16), default=320, help="navigation frames' width and height (default 320)")
+    add_arguments(render, RenderOptions)
     render.set_defaults(func=cmd_render)
 
     migrate = commands.add_parser("migrate", help="convert a result store to the current result schema, in place")
@@ -379,21 +285,12 @@ def build_parser() -> argparse.ArgumentParser:
     data = commands.add_parser("data", help="dataset pools")
     data_commands = data.add_subparsers(dest="data_command", required=True)
     build = data_commands.add_parser("build", help="build (or find) a task's pool in the cache")
-    build.add_argument("--task", required=True)
-    build.add_argument("--trajectories", type=count(1), default=None, help="default: the task's pool size")
-    build.add_argument("--seed", type=int, default=0)
-    build.add_argument("--source", default=None)
-    build.set_defaults(func=cmd_data_build)
     card = data_commands.add_parser("card", help="data card (PNG + markdown) of a task's pool")
-    card.add_argument("--task", required=True)
-    card.add_argument("--trajectories", type=count(1), default=None, help="default: the task's pool size")
-    card.add_argument("--seed", type=int, default=0)
-    card.add_argument("--source", default=None)
-    card.add_argument(
-        "--pool", type=nonempty_path, default=None, metavar="FILE", help="a pool file in DSRL's HDF5 layout"
-    )
-    card.add_argument("--out", default="docs/datasets")
-    card.set_defaults(func=cmd_data_card)
+    for command, func in ((build, cmd_data_build), (card, cmd_data_card)):
+        command.add_argument("--task", required=True)
+        add_arguments(command, DataConfig)
+        command.set_defaults(func=func)
+    card.add_argument("--out", type=nonempty_path, required=True, help="the card's folder")
     gate = data_commands.add_parser("gate", help="quality gate: BC-Pref vs BC-Union cost, BC-Pref vs random return")
     gate.add_argument("--runs", default="leaderboards/runs", help="result files (from safeneg-bench run)")
     gate.add_argument("--out", default="docs/datasets/quality-gate.md")

@@ -44,7 +44,7 @@ def test_counts_below_one_and_a_missing_cuda_are_one_line_errors(tmp_path):
     for args, flag in (
         (("leaderboard", "--runs", str(tmp_path), "--bootstrap-resamples", "0"), "--bootstrap-resamples"),
         (("leaderboard", "--runs", str(tmp_path), "--bootstrap-resamples", "-1"), "--bootstrap-resamples"),
-        (("data", "build", "--task", "point-circle2", "--trajectories", "-1"), "--trajectories"),
+        (("data", "build", "--task", "point-circle2", "--pool-size", "-1"), "--pool-size"),
     ):
         result = cli(*args, check=False)
         assert result.returncode == 2 and flag in result.stderr and "Traceback" not in result.stderr, args
@@ -258,4 +258,5 @@ def test_run_on_a_dsrl_layout_file_names_its_hash(tmp_path, tiny_pool):
     wrong = cli("run", "--agent", "bc-union", "--task", "point-goal1", *tiny, "--pool", dsrl, "--out", out, check=False)
     assert wrong.returncode == 2 and str(dsrl) in wrong.stderr and wrong.stderr.count("\n") == 1
     card = cli("data", "card", "--task", "point-circle2", "--pool", dsrl, "--out", tmp_path / "card")
-    assert (tmp_path / "card" / "point-circle2.md").exists(), card.stdout
+    text = (tmp_path / "card" / "point-circle2.md").read_text()
+    assert f"filed under `file-{tiny_pool.content_hash[:12]}-n30`" in text and "data build" not in text, card.stdout

@@ -7,7 +7,8 @@ import each other in a cycle. Every import counts, the ones inside functions too
 import into a function hides it from the import graph at load time, not from the design.
 
 ``base`` is what every layer uses and that knows nothing of the benchmark's steps: the package
-itself, its errors, the progress bar and how processes start (``processes``). ``profiles`` is of
+itself, its errors, the progress bar, how processes start (``processes``) and how a dataclass's
+fields become command-line options (``options``). ``profiles`` is of
 the agents layer: its budgets are part of the agent protocol (``agents.protocol`` exports them).
 The built-in agents (``algorithms/``, installed as ``safeneg_bench.algorithms``) are agents too.
 """
@@ -27,6 +28,7 @@ TOP_LEVEL = {
     f"{PACKAGE}.errors": "base",
     f"{PACKAGE}.progress": "base",
     f"{PACKAGE}.processes": "base",
+    f"{PACKAGE}.options": "base",
     f"{PACKAGE}.profiles": "agents",
     f"{PACKAGE}.cli": "cli",
 }

@@ -550,6 +550,23 @@ def test_the_budgets_table_holds_every_ranked_agent_from_its_records(tmp_path):
     assert "neither equal updates nor equal compute (20,000 to 100,000 updates and 1.0 to 4.0 minutes" in section
 
 
+def test_the_leaderboard_imports_no_agent_code(tmp_path):
+    """Budgets and claims are read from each agent's own process: no built-in agent's module is
+    imported where the board is built (its empty package is, to find the modules)."""
+    import subprocess
+    import sys
+
+    store = _third_party_store(tmp_path / "runs")
+    script = (
+        "import sys; from safeneg_bench.leaderboard.report import write_leaderboard;"
+        f"write_leaderboard({str(store)!r}, {str(tmp_path / 'board')!r}, reps=20);"
+        "print(sorted(m for m in sys.modules if m.startswith('safeneg_bench.algorithms.')))"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "[]", done.stdout
+    assert "quick: discriminator_every" in (tmp_path / "board" / "README.md").read_text()  # DWBC's schedule
+
+
 def test_the_budget_reading_says_equal_updates_equal_compute_both_or_neither():
     from safeneg_bench.leaderboard.report import _budget_reading
 

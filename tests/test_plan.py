@@ -10,9 +10,7 @@ from safeneg_bench.runs.runner import Job, job_path
 from safeneg_bench.runs.sweep import failed_jobs, run_plan
 
 # The tiny real run of the end-to-end tests (conftest's TINY_DATA and TINY_SPLIT), as a request.
-TINY_SPEC = dict(
-    tasks=("point-circle2",), profile="smoke", device="cpu", source="contrast", pool_size=30, n_neg=4, n_union=8
-)
+TINY_SPEC = dict(tasks=("point-circle2",), profile="smoke", device="cpu", data=TINY_DATA, n_neg=4, n_union=8)
 
 
 @pytest.fixture

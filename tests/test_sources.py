@@ -194,7 +194,7 @@ def test_a_parallel_build_is_the_same_pool():
 def test_a_killed_build_leaves_no_worker_running(tmp_path):
     build = subprocess.Popen(
         [sys.executable, "-m", "safeneg_bench.cli", "data", "build", "--task", "walker2d-velocity"]
-        + ["--source", "gait", "--trajectories", "100000"],  # minutes of recording
+        + ["--source", "gait", "--pool-size", "100000"],  # minutes of recording
         env={**os.environ, "SAFENEG_DATA_DIR": str(tmp_path), "SAFENEG_POOL_WORKERS": "2"},
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,

@@ -119,6 +119,7 @@ def _description(reply, target: str) -> dict:
         "fit_seeds": bool,
         "training_weights": bool,
         "updates_per_profile": dict,
+        "schedules": dict,
         "config": dict,
         "overrides": dict,
     }
@@ -159,6 +160,8 @@ def _serve(conn, target: str, overrides: dict, pairs: tuple, isolated: tuple | N
                     overrides = parse_overrides(agent_class.config_class, list(pairs), target)
                 agent = agent_class(make_config(agent_class.config_class, overrides)) if overrides else agent_class()
                 trained = [agent]
+                budgets = dict(getattr(agent_class, "updates_per_profile", {}) or {})
+                schedule = getattr(agent_class, "schedule", None)  # what a budget means for its schedule
                 reply = plain(
                     {
                         "name": getattr(agent_class, "name", None),
@@ -169,7 +172,8 @@ def _serve(conn, target: str, overrides: dict, pairs: tuple, isolated: tuple | N
                         "has_config_class": dataclasses.is_dataclass(getattr(agent_class, "config_class", None)),
                         "fit_seeds": all(callable(getattr(agent_class, m, None)) for m in ("fit_seeds", "seed_agent")),
                         "training_weights": callable(getattr(agent_class, "training_weights", None)),
-                        "updates_per_profile": dict(getattr(agent_class, "updates_per_profile", {}) or {}),
+                        "updates_per_profile": budgets,
+                        "schedules": {p: schedule(agent.config, n) for p, n in budgets.items()} if schedule else {},
                         "config": config if dataclasses.is_dataclass(config := getattr(agent, "config", None)) else {},
                         "overrides": overrides,
                     }
@@ -206,7 +210,8 @@ def _serve(conn, target: str, overrides: dict, pairs: tuple, isolated: tuple | N
 
 class AgentProcess:
     """A live agent in its own process. ``info`` holds its class's name, citation,
-    updates_per_profile, the protocol methods it lacks, whether it trains seed stacks
+    updates_per_profile (and what its ``schedule``, if it has one, makes of each of those budgets
+    under its config: ``schedules``), the protocol methods it lacks, whether it trains seed stacks
     (``fit_seeds``) and reports its training weights (``training_weights``), its overrides
     (``pairs``, ``--set``'s ``KEY=VALUE`` strings, are parsed there by the config's field types)
     and its config. After :meth:`fit_seeds`, ``act`` and
@@ -340,9 +345,15 @@ class AgentProcess:
         self.close()
 
 
+def frozen_overrides(overrides: dict) -> tuple:
+    """Config overrides as a hashable key of :func:`describe_agent`'s cache."""
+    return tuple(sorted((key, _frozen(value)) for key, value in overrides.items()))
+
+
 @functools.cache
-def describe_agent(target: str, pairs: tuple[str, ...] = ()) -> dict:
+def describe_agent(target: str, pairs: tuple[str, ...] = (), overrides: tuple = ()) -> dict:
     """What an agent's class says of itself (:attr:`AgentProcess.info`), found in a process of
-    its own so that the harness never imports agent code."""
-    with AgentProcess(target, pairs=pairs) as agent:
+    its own so that the harness never imports agent code. ``overrides``: config fields as
+    :func:`frozen_overrides` gives them."""
+    with AgentProcess(target, dict(overrides), pairs=pairs) as agent:
         return agent.info

@@ -17,7 +17,6 @@ of this table, not something an agent can claim.
 from __future__ import annotations
 
 import difflib
-import functools
 import importlib.metadata
 import importlib.util
 import re
@@ -26,7 +25,8 @@ from pathlib import Path
 
 # The module, not its names: describe_agent is looked up when called (tests replace it).
 from safeneg_bench.agents import process
-from safeneg_bench.agents.loading import UnknownAgentError, load_class, load_target
+from safeneg_bench.agents.loading import UnknownAgentError, load_class
+from safeneg_bench.errors import BenchError
 
 ENTRY_POINT_GROUP = "safeneg_bench.agents"
 
@@ -109,21 +109,18 @@ def _class_name(entry: AgentEntry, known: dict[str, AgentEntry]) -> str:
     return name
 
 
-@functools.cache
-def declaration(target: str) -> dict | None:
-    """What the class at ``target`` says of itself, ``{"name", "updates_per_profile"}``, or None
-    when its code is not here to ask. A built-in class is read in this process (the harness's own
-    code); any other in a process of its own (the harness never imports agent code)."""
-    if target in BUILTIN_AGENTS.values():
-        agent_class = load_target(target)
-        return {"name": agent_class.name, "updates_per_profile": dict(agent_class.updates_per_profile)}
+def declaration(target: str, overrides: dict | None = None) -> dict | None:
+    """What the class at ``target`` says of itself under these config ``overrides``: ``{"name",
+    "updates_per_profile", "schedules"}`` (:attr:`AgentProcess.info`), or None when its code is not
+    here to ask. Asked in a process of its own, built-in agents too: the leaderboard, which asks,
+    imports no agent code."""
     if ":" not in target:
         return None
     try:
-        info = process.describe_agent(target)
-    except process.AgentError:
+        info = process.describe_agent(target, overrides=process.frozen_overrides(overrides or {}))
+    except (process.AgentError, BenchError):
         return None
-    return {"name": info["name"], "updates_per_profile": info["updates_per_profile"]}
+    return {key: info[key] for key in ("name", "updates_per_profile", "schedules")}
 
 
 def list_agents() -> list[AgentEntry]:

@@ -57,6 +57,7 @@ from safeneg_bench.data.pool import (
     task_spec_record,
 )
 from safeneg_bench.errors import check_count
+from safeneg_bench.options import count, nonempty_path, option
 from safeneg_bench.progress import progress_bar
 from safeneg_bench.tasks import TaskSpec, get_task
 
@@ -476,14 +477,29 @@ def cached_pool_hash(task: str, pool_key: str) -> str | None:
 
 @dataclass(frozen=True)
 class DataConfig:
-    source: str | None = None  # None: the task's default source
-    n_trajectories: int | None = None  # None: the task's default pool size
-    pool_seed: int = 0
-    file: str | None = None  # a pool file in DSRL's layout (e.g. DSRL's own data), used as it is
+    """Which pool: one built from a source (the task's own by default) at a size and recording
+    seed, or a given file in DSRL's layout used as it is. Its fields are the command line's pool
+    options."""
+
+    source: str | None = option(None, "pool source (default: the task's own)", group="pool")
+    n_trajectories: int | None = option(
+        None, "trajectories in the pool (default: the task's)", "--pool-size", group="pool", type=count(1)
+    )
+    pool_seed: int = option(0, "the pool's recording seed", group="pool", type=count(0))
+    file: str | None = option(
+        None,
+        "a pool file in DSRL's HDF5 layout (e.g. DSRL's own data) instead of a built pool; one task only",
+        "--pool",
+        group="pool",
+        type=nonempty_path,
+        metavar="FILE",
+    )
 
     def __post_init__(self) -> None:
         if self.n_trajectories is not None:
             check_count("pool size n_trajectories", self.n_trajectories)
+        if self.file and (self.source or self.n_trajectories):
+            raise PoolError("--pool gives the pool; --source and --pool-size build one: give one or the other")
 
     def resolve(self, task: str) -> tuple[str, int]:
         source, size = default_pool(task)
@@ -493,14 +509,18 @@ class DataConfig:
         """The pool's name in result paths: its cache file's (source, fingerprint, size, seed), or
         for a given file ``file-<content hash>-n<trajectories>``: results on different pools never mix."""
         if self.file:
-            pool = _file_pool(self.file, task)
-            return f"file-{pool.content_hash[:12]}-n{pool.num_trajectories}"
+            return file_pool_key(_file_pool(self.file, task))
         return pool_path(task, *self.resolve(task), self.pool_seed).stem
 
     def pool(self, task: str, progress: bool = False):
         if self.file:
             return _file_pool(self.file, task)
         return ensure_pool(task, *self.resolve(task), self.pool_seed, progress=progress)
+
+
+def file_pool_key(pool: TrajectoryPool) -> str:
+    """The name in result paths of a pool given as a file."""
+    return f"file-{pool.content_hash[:12]}-n{pool.num_trajectories}"
 
 
 @functools.lru_cache(maxsize=4)

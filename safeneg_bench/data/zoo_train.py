@@ -422,3 +422,25 @@ def train_task(
             every = max(1, int(run.save_every * steps_scale))
             run = replace(run, steps=max(every, int(run.steps * steps_scale)), save_every=every)
         train_run(spec.name, run, out_dir, work_dir, seed=seed, log=log)
+
+
+def train_zoo(
+    task: str,
+    zoo_dir: Path | None = None,
+    work_dir: Path | None = None,
+    steps_scale: float = 1.0,
+    seed: int = 0,
+    only: list[str] | None = None,
+    eval_episodes: int = 20,
+    log=print,
+) -> Path:
+    """``zoo train``: a task's runs trained (resumed) into ``zoo_dir/<task>`` (default: the
+    package's zoo) with resumable state under ``work_dir`` (default
+    ``~/.cache/safeneg-bench/zoo-work``), then the zoo's manifest rewritten; returns its path."""
+    from safeneg_bench.data import zoo
+
+    name = get_task(task).name
+    zoo_dir = Path(zoo_dir) if zoo_dir else zoo.ZOO_DIR
+    work_dir = Path(work_dir) if work_dir else Path.home() / ".cache" / "safeneg-bench" / "zoo-work"
+    train_task(name, zoo_dir / name, work_dir, steps_scale=steps_scale, seed=seed, only=only, log=log)
+    return zoo.write_manifest([name], zoo_dir=zoo_dir, episodes=eval_episodes, log=log)

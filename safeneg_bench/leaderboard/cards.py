@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from safeneg_bench.data.pool import PoolError, TrajectoryPool
-from safeneg_bench.data.sources import get_source
+from safeneg_bench.data.sources import file_pool_key, get_source
 from safeneg_bench.evaluation.traces import replay_pool
 from safeneg_bench.leaderboard.behaviour import figure
 
@@ -195,10 +195,17 @@ def summary_markdown(
             if trajectories
             else []
         ),
-        f"Pool: source `{pool.source}`, {pool.num_trajectories} trajectories, seed {pool.seed}, "
-        f"{len(pool.rewards)} steps, content hash `{pool.content_hash[:12]}`. Built with "
-        f"`safeneg-bench data build --task {spec.name} --trajectories {n} --seed {pool.seed}`; this card with "
-        f"`safeneg-bench data card --task {spec.name}`.",
+        (
+            f"Pool: source `{pool.source}`, {pool.num_trajectories} trajectories, seed {pool.seed}, "
+            f"{len(pool.rewards)} steps, content hash `{pool.content_hash[:12]}`. Built with "
+            f"`safeneg-bench data build --task {spec.name} --pool-size {n} --pool-seed {pool.seed}`; this card with "
+            f"`safeneg-bench data card --task {spec.name} --out DIR`."
+            if pool.recipe is not None
+            else f"Pool: a file in DSRL's layout without a recipe, {pool.num_trajectories} trajectories,"
+            f" {len(pool.rewards)} steps, content hash `{pool.content_hash[:12]}` (results on it are filed under"
+            f" `{file_pool_key(pool)}`); this card with"
+            f" `safeneg-bench data card --task {spec.name} --pool FILE --out DIR`."
+        ),
         "",
         f"Labels: preferred = episodic cost <= kappa = {spec.kappa:g} and return >= floor = {spec.return_floor:g}.",
         "",

@@ -501,7 +501,7 @@ def _budgets_section(ranked, agents) -> list[str]:
     rows = []
     for agent in (a for a in agents if a in budgets):
         budget = budgets[agent]
-        declared = declaration(budget["target"])
+        declared = declaration(budget["target"], budget["overrides"])
         rows.append(
             [
                 agent,
@@ -512,7 +512,7 @@ def _budgets_section(ranked, agents) -> list[str]:
                 else "(its code is not here)",
                 _config_values(budget["config"], ("batch",)),
                 _config_values(budget["config"], ("learning_rate", "_lr")),
-                _schedule(budget["target"], budget["config"], declared),
+                _schedule(declared),
             ]
         )
     return [
@@ -541,27 +541,14 @@ def _config_values(config: dict, words) -> str:
     )
 
 
-def _schedule(target: str, config: dict, declared: dict | None) -> str:
-    """What a built-in agent's ``schedule`` makes of each profile's budget under the recorded
-    config ("" for an agent without one; other agents' code is not imported here)."""
-    import dataclasses
-
-    from safeneg_bench.agents.nn import config_from
-    from safeneg_bench.agents.registry import BUILTIN_AGENTS, load_target
+def _schedule(declared: dict | None) -> str:
+    """What an agent's ``schedule`` makes of each profile's budget under its config, as its own
+    process says ("" for an agent without one, or whose code is not here)."""
     from safeneg_bench.profiles import PROFILES
 
-    if target not in BUILTIN_AGENTS.values() or declared is None:
-        return ""
-    agent_class = load_target(target)
-    schedule = getattr(agent_class, "schedule", None)
-    if schedule is None:
-        return ""
-    known = {f.name for f in dataclasses.fields(agent_class.config_class)}
-    recorded = config_from(agent_class.config_class, {k: v for k, v in config.items() if k in known})
+    schedules = (declared or {}).get("schedules", {})
     return "; ".join(
-        f"{p}: " + ", ".join(f"{k} {v:g}" for k, v in schedule(recorded, n).items())
-        for p, n in declared["updates_per_profile"].items()
-        if p in PROFILES
+        f"{p}: " + ", ".join(f"{k} {v:g}" for k, v in schedules[p].items()) for p in schedules if p in PROFILES
     )
 
 

@@ -57,6 +57,7 @@ class Run:
     # The agent's training weights scored against D_U's hidden labels (runs/weight_diagnostics.py);
     # empty for an agent that does not report them.
     weight_diagnostics: dict = dataclass_field(default_factory=dict)
+    overrides: dict = dataclass_field(default_factory=dict)  # the config fields --set gave
 
 
 def load_runs(runs_dir: str | os.PathLike) -> list[Run]:
@@ -216,4 +217,5 @@ def _run(result: Result, split: SplitConfig, reference: Result, unchecked: tuple
         result.agent_target,
         result.config,
         result.weight_diagnostics,
+        result.overrides,
     )

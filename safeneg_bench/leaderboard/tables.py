@@ -297,7 +297,7 @@ def jobs(runs: list[Run]) -> list[Run]:
 
 def agent_budgets(runs: list[Run]) -> dict[str, dict]:
     """agent -> what its results record of its budget, over its jobs among ``runs``: ``updates``
-    (the distinct budgets, sorted), ``config`` and ``target`` (its first result's), ``jobs`` and
+    (the distinct budgets, sorted), ``config``, ``overrides`` and ``target`` (its first result's), ``jobs`` and
     ``seconds`` (the median training and evaluation wall time per job, as in :func:`compute_table`)."""
     groups: dict[str, list[Run]] = defaultdict(list)
     for run in jobs(runs):
@@ -306,6 +306,7 @@ def agent_budgets(runs: list[Run]) -> dict[str, dict]:
         agent: {
             "updates": sorted({r.updates for r in members}),
             "config": members[0].config,
+            "overrides": members[0].overrides,
             "target": members[0].target,
             "jobs": len(members),
             "seconds": float(np.median([r.seconds for r in members])),

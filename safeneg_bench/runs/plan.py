@@ -13,93 +13,23 @@ module to build its parser, and ``--help`` answers at once.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import os
 import statistics
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from safeneg_bench.data.sources import DataConfig
 from safeneg_bench.data.splits import SplitConfig
 from safeneg_bench.errors import InputError
+from safeneg_bench.options import count, fraction, nonempty_path, option
 from safeneg_bench.profiles import PROFILES
 from safeneg_bench.runs.ablations import ABLATIONS, ablation_splits
 
 if TYPE_CHECKING:
     from safeneg_bench.agents.registry import AgentEntry
     from safeneg_bench.runs.runner import Job, RunSettings
-
-
-def count(minimum: int):
-    """An argparse type: an integer of at least ``minimum``."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"{value} is below the minimum of {minimum}")
-        return value
-
-    return parse
-
-
-def fraction(text: str) -> float:
-    """An argparse type: a number strictly between 0 and 1."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not 0.0 < value < 1.0:
-        raise argparse.ArgumentTypeError(f"{value} is not strictly between 0 and 1")
-    return value
-
-
-def nonempty_path(text: str) -> str:
-    """An argparse type: a path that is not empty."""
-    if not text.strip():
-        raise argparse.ArgumentTypeError("an empty path")
-    return text
-
-
-def option(default, help: str, flag: str | None = None, group: str | None = None, **argparse_options):
-    """A field that is also a command-line option: ``flag`` (default ``--field-name``) in the
-    argument group ``group``, with this help; the rest goes to ``add_argument`` as it is. A
-    repeatable option (``action="append"``) is a tuple of what was given."""
-    meta = dict(help=help, flag=flag, group=group, options=argparse_options)
-    return field(default=default, metadata={"cli": meta})
-
-
-def add_arguments(parser: argparse.ArgumentParser, spec: type) -> None:
-    """The options of a dataclass's fields; a default that the help does not name is appended."""
-    groups: dict[str | None, argparse._ActionsContainer] = {None: parser}
-    for f in dataclasses.fields(spec):
-        if "cli" not in f.metadata:
-            continue
-        meta = f.metadata["cli"]
-        if meta["group"] not in groups:
-            groups[meta["group"]] = parser.add_argument_group(meta["group"])
-        options = dict(meta["options"])
-        shown = f.default is not None and f.default is not False and f.default != () and "default" not in meta["help"]
-        help = f"{meta['help']} (default {f.default})" if shown else meta["help"]
-        if options.get("action") != "store_true":
-            options.setdefault("default", None if options.get("action") == "append" else f.default)
-        flag = meta["flag"] or "--" + f.name.replace("_", "-")
-        if "choices" not in options and options.get("action") != "store_true":
-            options.setdefault("metavar", flag.removeprefix("--").replace("-", "_").upper())  # as argparse names it
-        groups[meta["group"]].add_argument(flag, dest=f.name, help=help, **options)
-
-
-def from_arguments(spec: type, args: argparse.Namespace):
-    """The dataclass ``spec`` with the fields ``args`` gives (repeated options as tuples)."""
-    values = {}
-    for f in dataclasses.fields(spec):
-        if "cli" in f.metadata:
-            repeated = f.metadata["cli"]["options"].get("action") == "append"
-            values[f.name] = tuple(getattr(args, f.name) or ()) if repeated else getattr(args, f.name)
-    return spec(**values)
 
 
 SPLIT = SplitConfig()
@@ -150,29 +80,16 @@ class SweepSpec:
     union_neg_fraction: float = option(
         SPLIT.union_neg_fraction, "non-preferred fraction of D_U", group="split (D_N / D_U)", type=fraction
     )
-    source: str | None = option(None, "pool source (default: the task's own)", group="pool")
-    pool_size: int | None = option(None, "trajectories in the pool (default: the task's)", group="pool", type=count(1))
-    pool_seed: int = option(0, "the pool's recording seed", group="pool", type=count(0))
-    pool: str | None = option(
-        None,
-        "a pool file in DSRL's HDF5 layout (e.g. DSRL's own data) instead of a built pool; one task only",
-        group="pool",
-        type=nonempty_path,
-        metavar="FILE",
-    )
+    data: DataConfig = DataConfig()  # the pool: the command line gives it as DataConfig's options
     progress: bool = False  # training progress on screen (the command line's runs show it)
 
     def settings(self) -> RunSettings:
-        from safeneg_bench.runs.runner import DataConfig, RunSettings
+        from safeneg_bench.runs.runner import RunSettings
 
-        if self.pool and (self.source or self.pool_size):
-            raise InputError("--pool gives the pool; --source and --pool-size build one: give one or the other")
-        if self.pool and len(self.tasks) != 1:
+        if self.data.file and len(self.tasks) != 1:
             raise InputError("--pool FILE holds one task's data: give exactly one --task")
-        data = DataConfig(self.source, self.pool_size, self.pool_seed, self.pool)
-        return RunSettings(
-            Path(self.out), self.profile, _device(self.device), data, self.episodes, self.retry_failed, self.progress
-        )
+        device, out = _device(self.device), Path(self.out)
+        return RunSettings(out, self.profile, device, self.data, self.episodes, self.retry_failed, self.progress)
 
     def seed_list(self) -> list[int]:
         if self.seed and self.seeds:
@@ -234,6 +151,17 @@ class RunOptions:
         "list the planned jobs and an estimate of their time from the store's results; run nothing",
         action="store_true",
     )
+
+    def isolate_agents(self) -> None:
+        """--isolate: every agent process of this command (and of its job processes) runs as the user."""
+        from safeneg_bench.agents.isolation import ISOLATE_ENV, agent_user
+
+        if self.isolate is None:
+            return
+        if self.backend != "local":
+            raise InputError("--isolate starts agent processes as another user of this machine: use --backend local")
+        os.environ[ISOLATE_ENV] = self.isolate
+        agent_user()  # the user exists, is not root, and the harness may switch to it
 
 
 def _device(name: str | None) -> str:
