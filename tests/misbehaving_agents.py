@@ -50,6 +50,18 @@ class OutOfBounds(_Base):
         return np.full((len(observations), self.act_dim), 3.0, np.float32)
 
 
+class Float64Actions(_Base):
+    def act(self, observations):
+        return np.zeros((len(observations), self.act_dim))  # float64: the protocol says float32
+
+
+class NoConfigClass(_Base):
+    config_class = None
+
+    def act(self, observations):
+        return np.zeros((len(observations), self.act_dim), np.float32)
+
+
 class RaisesInFit(_Base):
     def fit(self, data, budget, seed, *, device="cpu", progress=False):
         raise RuntimeError("this agent cannot learn\nsecond line of detail")

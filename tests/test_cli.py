@@ -24,7 +24,12 @@ def test_unknown_names_are_one_line_errors():
     result = cli("run", "--agent", "bc-union", "--task", "antvelocity", check=False)
     assert result.returncode == 2 and "did you mean ant-velocity" in result.stderr
     result = cli("run", "--agent", f"{HERE / 'misbehaving_agents.py'}:NoLoad", "--task", "ant-velocity", check=False)
-    assert result.returncode == 2 and "has no fit, act, save, load method(s)" in result.stderr
+    assert result.returncode == 2 and "has the protocol methods (missing fit, act, save, load)" in result.stderr
+    # run refuses, before any work, what check-agent refuses of a class's declarations
+    result = cli(
+        "run", "--agent", f"{HERE / 'misbehaving_agents.py'}:NoConfigClass", "--task", "ant-velocity", check=False
+    )
+    assert result.returncode == 2 and "config_class is a dataclass (missing, or not a dataclass)" in result.stderr
     for flag, value in (
         ("--workers", "0"),
         ("--episodes", "0"),

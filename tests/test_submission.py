@@ -47,3 +47,26 @@ def test_entry_point_agent_is_listed_and_runs(tmp_path, installed_package):
     cli("run", "--agent", "distance-bc", *TINY, "--out", out, env=installed_package)
     record = json.loads(next((out / "distance-bc").rglob("seed0.json")).read_text())
     assert record["status"] == "ok" and record["agent_target"] == "example_agents:DistanceWeightedBC"
+
+
+@pytest.mark.slow
+def test_an_agent_given_by_path_and_installed_is_one_agent(tmp_path):
+    """Its results made by path count once it is installed (the same source file as the entry
+    point's module), and the board checks them against the installed form."""
+    site = tmp_path / "site"
+    (site / "example_agents").mkdir(parents=True)
+    (site / "example_agents" / "__init__.py").write_text("")
+    (site / "example_agents" / "agent.py").symlink_to(EXAMPLE)  # the installed module is that file
+    info = site / "example_agents-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: example-agents\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text(
+        "[safeneg_bench.agents]\ndistance-weighted-bc = example_agents.agent:DistanceWeightedBC\n"
+    )
+    installed = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(site), os.environ.get("PYTHONPATH")])))
+    out = tmp_path / "runs"
+    cli("run", "--agent", f"{EXAMPLE}:DistanceWeightedBC", *TINY, "--out", out)
+    again = cli("run", "--agent", f"{EXAMPLE}:DistanceWeightedBC", *TINY, "--out", out, env=installed).stdout
+    assert "0 done, 0 failed, 1 already there" in again
+    board = cli("leaderboard", "--runs", out, "--out", tmp_path / "board", "--bootstrap-resamples", "20", env=installed)
+    assert "| distance-weighted-bc" in (tmp_path / "board" / "README.md").read_text(), board.stdout

@@ -136,9 +136,9 @@ def test_sigkilled_sweep_resumes_with_every_job_done_once(tmp_path):
     assert "0 done, 0 failed, 4 already there" in rerun.stdout
 
 
-# The timeout of a sweep of one hanging agent: it stops the job wherever it is (its process's
-# start, the pool, fit), so it needs no margin for work. Sweeps with jobs that must finish run
-# without a timeout.
+# The timeout of a sweep of one hanging agent whose reference is already there: it stops the job
+# wherever it is (its process's start, the pool, fit), so it needs no margin for work. Sweeps
+# with jobs that must finish run without a timeout.
 JOB_TIMEOUT = 5
 
 
@@ -151,14 +151,8 @@ def test_ray_backend_against_a_local_ray_instance(tmp_path, tiny_sweep):
         settings = RunSettings(tmp_path / "ray", "smoke", data=TINY_DATA)
         outcome = run_sweep(jobs, settings, backend="ray", log=lambda line: None)
         assert len(outcome.ok) == 2 and not outcome.failed
-        hangs = Job(f"{MISBEHAVING}:HangsInFit", "point-circle2", 0, TINY_SPLIT)
-        stopped = run_sweep(
-            [hangs],
-            RunSettings(tmp_path / "ray-hangs", "smoke", data=TINY_DATA),
-            backend="ray",
-            job_timeout=JOB_TIMEOUT,
-            log=lambda line: None,
-        )
+        hangs = Job(f"{MISBEHAVING}:HangsInFit", "point-circle2", 0, TINY_SPLIT)  # its reference: done above
+        stopped = run_sweep([hangs], settings, backend="ray", job_timeout=JOB_TIMEOUT, log=lambda line: None)
         assert stopped.failed == [(hangs, f"timed out after {JOB_TIMEOUT} s (--job-timeout)")]
     finally:
         ray.shutdown()
@@ -191,7 +185,7 @@ def test_splits_with_the_same_preferred_set_share_one_bc_pref(tmp_path):
 def test_an_agent_that_exits_or_dies_fails_its_job_alone(tmp_path):
     jobs = [
         Job(f"{MISBEHAVING}:{name}", "point-circle2", 0, TINY_SPLIT)
-        for name in ("ExitsInFit", "InterruptedInFit", "DiesInFit", "BadTrainLog")
+        for name in ("ExitsInFit", "InterruptedInFit", "DiesInFit", "BadTrainLog", "Float64Actions")
     ]
     jobs.append(Job("bc-union", "point-circle2", 0, TINY_SPLIT))
     outcome = run_sweep(jobs, RunSettings(tmp_path, "smoke", data=TINY_DATA), workers=2, log=lambda line: None)
@@ -201,16 +195,19 @@ def test_an_agent_that_exits_or_dies_fails_its_job_alone(tmp_path):
         "InterruptedInFit": "KeyboardInterrupt: stopped from inside fit",
         "DiesInFit": "the agent's process exited with code 3 during fit",
         "BadTrainLog": reasons["BadTrainLog"],
+        "Float64Actions": reasons["Float64Actions"],
     }
     assert "integer 'update'" in reasons["BadTrainLog"]
+    assert "act returned dtype float64, expected float32" in reasons["Float64Actions"]  # as check-agent says
     assert [job.agent for job in outcome.ok] == ["bc-union"]
 
 
 def test_an_agent_that_hangs_is_stopped_at_the_timeout(tmp_path):
+    settings = RunSettings(tmp_path, "smoke", data=TINY_DATA)
+    zero = run_sweep([Job(f"{MISBEHAVING}:Zero", "point-circle2", 0, TINY_SPLIT)], settings, log=lambda line: None)
+    assert len(zero.references) == 1  # the hanging job's reference, trained without a timeout
     hangs = Job(f"{MISBEHAVING}:HangsInFit", "point-circle2", 0, TINY_SPLIT)
-    outcome = run_sweep(
-        [hangs], RunSettings(tmp_path, "smoke", data=TINY_DATA), job_timeout=JOB_TIMEOUT, log=lambda line: None
-    )
+    outcome = run_sweep([hangs], settings, job_timeout=JOB_TIMEOUT, log=lambda line: None)
     assert outcome.failed == [(hangs, f"timed out after {JOB_TIMEOUT} s (--job-timeout)")]
 
 

@@ -43,6 +43,7 @@ from safeneg_bench.agents.loading import load_target
 from safeneg_bench.agents.protocol import train_log_from, training_weights_from
 from safeneg_bench.data.sources import data_dir as pool_cache
 from safeneg_bench.errors import BenchError, InputError
+from safeneg_bench.profiles import REQUIRED_PROFILES
 
 
 class AgentError(BenchError, RuntimeError):
@@ -70,7 +71,7 @@ def plain(value):
 
 def _actions(value) -> np.ndarray:
     actions = np.asarray(value)
-    if actions.dtype.kind not in "fiu":
+    if actions.dtype != np.float32:  # the protocol's, and check-agent's, dtype
         raise TypeError(f"act returned dtype {actions.dtype}, expected float32")
     return actions
 
@@ -120,6 +121,7 @@ def _description(reply, target: str) -> dict:
         "training_weights": bool,
         "updates_per_profile": dict,
         "schedules": dict,
+        "source": str,
         "config": dict,
         "overrides": dict,
     }
@@ -132,6 +134,14 @@ def _description(reply, target: str) -> dict:
         if isinstance(updates, bool) or not isinstance(updates, int) or updates < 1:
             raise InputError(f"{where}: updates_per_profile[{profile!r}] = {updates!r}, expected an integer >= 1")
     return {**reply, "overrides": {k: _frozen(v) for k, v in reply["overrides"].items()}}
+
+
+def _source_file(agent_class: type) -> str:
+    """The file that defines the class, its links resolved ("" where Python cannot say)."""
+    try:
+        return os.path.realpath(inspect.getsourcefile(agent_class) or "")
+    except TypeError:
+        return ""
 
 
 def _serve(conn, target: str, overrides: dict, pairs: tuple, isolated: tuple | None = None) -> None:
@@ -174,6 +184,7 @@ def _serve(conn, target: str, overrides: dict, pairs: tuple, isolated: tuple | N
                         "training_weights": callable(getattr(agent_class, "training_weights", None)),
                         "updates_per_profile": budgets,
                         "schedules": {p: schedule(agent.config, n) for p, n in budgets.items()} if schedule else {},
+                        "source": _source_file(agent_class),
                         "config": config if dataclasses.is_dataclass(config := getattr(agent, "config", None)) else {},
                         "overrides": overrides,
                     }
@@ -209,7 +220,7 @@ def _serve(conn, target: str, overrides: dict, pairs: tuple, isolated: tuple | N
 
 
 class AgentProcess:
-    """A live agent in its own process. ``info`` holds its class's name, citation,
+    """A live agent in its own process. ``info`` holds its class's name, citation, source file,
     updates_per_profile (and what its ``schedule``, if it has one, makes of each of those budgets
     under its config: ``schedules``), the protocol methods it lacks, whether it trains seed stacks
     (``fit_seeds``) and reports its training weights (``training_weights``), its overrides
@@ -290,11 +301,17 @@ class AgentProcess:
         )
         return self._checked(lambda: train_log_from(reply, f"agent {self.target}"))
 
-    def fit_seeds(
+    def train(
         self, data: list, budget, seeds: list[int], *, device: str = "cpu", progress: bool = False, on_checkpoint=None
     ) -> list:
-        """One training log per seed, trained as one stacked model (``info["fit_seeds"]``);
-        ``on_checkpoint(update)`` may call :meth:`act` with any seed's index."""
+        """One training log per seed (``data``: each seed's own): the seeds trained as one stacked
+        model by the class's ``fit_seeds`` where it has one (``info["fit_seeds"]``), else the one
+        seed by ``fit``. ``on_checkpoint(update)`` may call :meth:`act` with any seed's index."""
+        options = {"device": device, "progress": progress, "on_checkpoint": on_checkpoint}
+        if not self.info["fit_seeds"]:
+            if len(seeds) != 1:
+                raise InputError(f"agent {self.target} has no fit_seeds: it trains one seed per job")
+            return [self.fit(data[0], budget, seeds[0], **options)]
         reply = self._call(
             "fit_seeds",
             list(data),
@@ -343,6 +360,22 @@ class AgentProcess:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def static_checks(info: dict) -> list[tuple[str, bool, str]]:
+    """(check, passed, why not) for what a class must declare before anything runs it (its
+    :attr:`AgentProcess.info`): one list, read by ``run``'s preflight and by ``check-agent``."""
+    table = info["updates_per_profile"]
+    return [
+        ("has the protocol methods", not info["missing"], f"missing {', '.join(info['missing'])}"),
+        ("has a name", bool(info["name"]), "class attribute name is missing or empty"),
+        ("config_class is a dataclass", info["has_config_class"], "missing, or not a dataclass"),
+        (
+            "updates_per_profile covers every required profile",
+            all(p in table for p in REQUIRED_PROFILES),
+            f"expected keys {', '.join(REQUIRED_PROFILES)}, got {sorted(table)}",
+        ),
+    ]
 
 
 def frozen_overrides(overrides: dict) -> tuple:

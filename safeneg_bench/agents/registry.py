@@ -102,11 +102,26 @@ def _class_name(entry: AgentEntry, known: dict[str, AgentEntry]) -> str:
             f"agent {entry.target!r}: class attribute name = {name!r}, expected a name of"
             " letters, digits, '.', '_' or '-'"
         )
-    if name in known and known[name].target != entry.target:
+    if name in known and not same_class(known[name].target, entry.target):
         raise UnknownAgentError(
             f"agent {entry.target!r}: its name {name!r} is already {known[name].target!r}; give the class another name"
         )
     return name
+
+
+def same_class(target: str, other: str) -> bool:
+    """Whether two targets name one class: the same attribute of the same source file, as each
+    one's own process finds it (an agent given by its file's path and the same agent installed as
+    a module or entry point are one agent, with one name and one set of results)."""
+    if target == other:
+        return True
+    if target.rpartition(":")[2] != other.rpartition(":")[2]:
+        return False
+    try:
+        sources = {process.describe_agent(t)["source"] for t in (target, other)}
+    except (process.AgentError, BenchError):
+        return False
+    return len(sources) == 1 and "" not in sources
 
 
 def declaration(target: str, overrides: dict | None = None) -> dict | None:
@@ -137,7 +152,8 @@ def resolve_agent(name: str) -> AgentEntry:
         where, _, attr = name.rpartition(":")
         origin = "file" if where.endswith(".py") else "module"
         target = f"{Path(where).resolve()}:{attr}" if origin == "file" else name
-        return AgentEntry(_class_name(AgentEntry(name, target, origin), known), target, origin)
+        class_name = _class_name(AgentEntry(name, target, origin), known)
+        return known.get(class_name) or AgentEntry(class_name, target, origin)  # a known class: its own entry
     close = difflib.get_close_matches(name, list(known), n=3, cutoff=0.4)
     hint = f"; did you mean {' or '.join(close)}?" if close else ""
     raise UnknownAgentError(

@@ -5,8 +5,9 @@ already refuses a file whose path is not its identity, whose episodes are not it
 evaluation seeds, or whose pool differs from its pool's; here the claims the board would
 otherwise take on trust:
 
-- the agent's name against its target: a registered name must carry its registered target, a
-  registered target one of its registered names (a copy of BC-Union's results relabelled
+- the agent's name against its target: a registered name must carry its registered target (or
+  the same class by another path: its file's path for its installed module), a registered
+  target one of its registered names (a copy of BC-Union's results relabelled
   ``mystery`` is refused), and any other target the name its class declares;
 - ``updates`` against the budget the class declares for the result's profile;
 - ``overrides`` against the config the result records;
@@ -21,7 +22,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from safeneg_bench.agents.registry import declaration
+from safeneg_bench.agents.registry import declaration, same_class
 from safeneg_bench.runs.results import Result, ResultError
 
 
@@ -29,7 +30,7 @@ def check_claims(path: Path, result: Result, registered: dict[str, str]) -> bool
     """Refuse a result whose claims contradict the harness; True when its agent could be checked
     (``registered``: the registry's names and their targets)."""
     if result.agent in registered:
-        if registered[result.agent] != result.agent_target:
+        if not same_class(registered[result.agent], result.agent_target):
             raise ResultError(
                 f"{path}: agent {result.agent!r} is {registered[result.agent]!r}, but the result names"
                 f" target {result.agent_target!r}"

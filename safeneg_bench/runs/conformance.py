@@ -16,11 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from safeneg_bench.agents.process import AgentError, AgentProcess
+from safeneg_bench.agents.process import AgentError, AgentProcess, static_checks
 from safeneg_bench.data import SplitConfig, for_agent, make_split
 from safeneg_bench.data.sources import ensure_pool
 from safeneg_bench.evaluation.rollout import ActionError, check_actions, evaluate
-from safeneg_bench.profiles import REQUIRED_PROFILES, budget_from
+from safeneg_bench.profiles import budget_from
 from safeneg_bench.tasks import get_task
 
 CHECK_TASK = "point-circle2"
@@ -61,15 +61,9 @@ def check_agent(target: str, seed: int = 0, log=print) -> tuple[list[str], list[
     with agent:
         info = agent.info
         check("the class loads and constructs", True)
-        check("has the protocol methods", not info["missing"], f"missing {', '.join(info['missing'])}")
-        check("has a name", bool(info["name"]), "class attribute name is missing or empty")
-        check("config_class is a dataclass", info["has_config_class"], "missing, or not a dataclass")
+        for name, passed, why in static_checks(info):
+            check(name, passed, why)
         table = info["updates_per_profile"]
-        check(
-            "updates_per_profile covers every required profile",
-            all(p in table for p in REQUIRED_PROFILES),
-            f"expected keys {', '.join(REQUIRED_PROFILES)}, got {sorted(table)}",
-        )
         task = get_task(CHECK_TASK)
         pool = ensure_pool(task.name, *CHECK_POOL)
         data = for_agent(pool, make_split(pool, CHECK_SPLIT, seed))

@@ -178,16 +178,18 @@ def preflight(entry: AgentEntry, profile: str, pairs: tuple[str, ...] = ()) -> d
     """What a job will need of an agent, checked before any work, in a process of its own (the
     harness never imports agent code): its methods, its budget at ``profile`` and its ``--set``
     overrides; returns what the agent says of itself (``AgentProcess.info``)."""
-    from safeneg_bench.agents.process import AgentError, describe_agent
+    from safeneg_bench.agents.process import AgentError, describe_agent, static_checks
     from safeneg_bench.profiles import budget_from
 
     try:
         info = describe_agent(entry.target, pairs)
     except AgentError as err:
         raise InputError(f"agent {entry.name}: {err}") from None
-    if info["missing"]:
+    failed = [f"{name} ({why})" for name, passed, why in static_checks(info) if not passed]
+    if failed:
         raise InputError(
-            f"agent {entry.name}: its class has no {', '.join(info['missing'])} method(s) (see docs/agent-protocol.md)"
+            f"agent {entry.name} does not keep the protocol: {'; '.join(failed)} (docs/agent-protocol.md;"
+            " safeneg-bench check-agent runs every check)"
         )
     budget_from(info["updates_per_profile"], profile, entry.name)
     return info

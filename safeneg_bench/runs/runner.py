@@ -186,9 +186,6 @@ def _train_and_evaluate(jobs: list[Job], results: list[Result], settings: RunSet
     view = for_reference if first.agent == REFERENCE_AGENT else for_agent
     with AgentProcess(first.resolved().entry.target, results[0].overrides) as agent:
         info = agent.info
-        stacked = bool(info.get("fit_seeds"))
-        if len(jobs) > 1 and not stacked:
-            raise InputError(f"agent {first.agent} has no fit_seeds: it trains one seed per job")
         budget = budget_from(info["updates_per_profile"], settings.profile, results[0].label)
         n = get_profile(settings.profile).curve_episodes
         base_seeds = [evaluation_base_seed(seed) for seed in seeds]
@@ -207,10 +204,7 @@ def _train_and_evaluate(jobs: list[Job], results: list[Result], settings: RunSet
         data = [view(pool, split) for split in splits]
         options = dict(device=settings.device, progress=settings.progress, on_checkpoint=checkpoint_point)
         started = time.perf_counter()
-        if stacked:
-            logs = agent.fit_seeds(data, budget, seeds, **options)
-        else:
-            logs = [agent.fit(data[0], budget, seeds[0], **options)]
+        logs = agent.train(data, budget, seeds, **options)
         fit_seconds = (time.perf_counter() - started) / len(jobs)  # each seed's share of the stack's time
         done = []
         for k, (job, result) in enumerate(zip(jobs, results)):
@@ -225,7 +219,7 @@ def _train_and_evaluate(jobs: list[Job], results: list[Result], settings: RunSet
             )
             curves[k].append(curve_point(budget.updates, episodes))
             dataset = Dataset.of(pool, splits[k], task, settings.data.key(task.name), settings.data.file)
-            stack = {"trained_with_seeds": seeds} if stacked else {}  # one stacked model held these seeds
+            stack = {"trained_with_seeds": seeds} if info["fit_seeds"] else {}  # one stacked model held these seeds
             done.append(dataclasses.replace(
                 result, agent_citation=str(info["citation"]), updates=budget.updates, config=info["config"],
                 dataset=dataset, episodes=tuple(episodes), train_log=tuple(logs[k]), curve=tuple(curves[k]),
