@@ -24,10 +24,13 @@ class Profile:
     seeds: int  # seeds of a sweep when none are asked for
     curve_episodes: int  # episodes at each intermediate point of the learning curve
     optional: bool = False  # an agent need not declare updates for it
+    # bootstrap resamples of a board's cross-task intervals (rliable's; the paper's 1000)
+    bootstrap_resamples: int = 1000
 
 
 PROFILES: dict[str, Profile] = {
-    "smoke": Profile("smoke", episodes=4, seeds=1, curve_episodes=2),  # seconds a job: for tests
+    # seconds a job, for tests: its boards' intervals from 100 resamples, which say nothing anyway
+    "smoke": Profile("smoke", episodes=4, seeds=1, curve_episodes=2, bootstrap_resamples=100),
     "quick": Profile("quick", episodes=50, seeds=3, curve_episodes=10),  # the CPU default
     "paper": Profile("paper", episodes=50, seeds=5, curve_episodes=10),
     # `make demo`'s: quick's evaluation at budgets cut to where the learning curves already answer

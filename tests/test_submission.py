@@ -28,31 +28,9 @@ def installed_package(tmp_path):
     return env
 
 
-@pytest.mark.slow
-def test_example_agent_by_path_conforms_and_reaches_the_leaderboard(tmp_path):
-    assert "conforms" in cli("check-agent", f"{EXAMPLE}:DistanceWeightedBC").stdout
-    out = tmp_path / "runs"
-    cli("run", "--agent", f"{EXAMPLE}:DistanceWeightedBC", "--agent", "bc-union", *TINY, "--out", out)
-    board = tmp_path / "board"
-    cli("leaderboard", "--runs", out, "--out", board, "--bootstrap-resamples", "50")
-    text = (board / "README.md").read_text()
-    assert "| distance-weighted-bc" in text and "| bc-union" in text
-
-
-@pytest.mark.slow
-def test_entry_point_agent_is_listed_and_runs(tmp_path, installed_package):
-    listing = cli("list", "agents", env=installed_package).stdout
-    assert "distance-bc" in listing and "[entry-point]" in listing
-    out = tmp_path / "runs"
-    cli("run", "--agent", "distance-bc", *TINY, "--out", out, env=installed_package)
-    record = json.loads(next((out / "distance-bc").rglob("seed0.json")).read_text())
-    assert record["status"] == "ok" and record["agent_target"] == "example_agents:DistanceWeightedBC"
-
-
-@pytest.mark.slow
-def test_an_agent_given_by_path_and_installed_is_one_agent(tmp_path):
-    """Its results made by path count once it is installed (the same source file as the entry
-    point's module), and the board checks them against the installed form."""
+def _installed_as_itself(tmp_path) -> dict:
+    """The example's own file installed as a package's module, with an entry point of its class's
+    name: the environment of a machine where ``pip install`` put it there."""
     site = tmp_path / "site"
     (site / "example_agents").mkdir(parents=True)
     (site / "example_agents" / "__init__.py").write_text("")
@@ -63,10 +41,32 @@ def test_an_agent_given_by_path_and_installed_is_one_agent(tmp_path):
     (info / "entry_points.txt").write_text(
         "[safeneg_bench.agents]\ndistance-weighted-bc = example_agents.agent:DistanceWeightedBC\n"
     )
-    installed = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(site), os.environ.get("PYTHONPATH")])))
+    return dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(site), os.environ.get("PYTHONPATH")])))
+
+
+@pytest.mark.slow
+def test_example_agent_by_path_conforms_and_reaches_the_leaderboard(tmp_path):
+    assert "conforms" in cli("check-agent", f"{EXAMPLE}:DistanceWeightedBC").stdout
     out = tmp_path / "runs"
-    cli("run", "--agent", f"{EXAMPLE}:DistanceWeightedBC", *TINY, "--out", out)
+    cli("run", "--agent", f"{EXAMPLE}:DistanceWeightedBC", "--agent", "bc-union", *TINY, "--out", out)
+    board = tmp_path / "board"
+    cli("leaderboard", "--runs", out, "--out", board, "--bootstrap-resamples", "50")
+    text = (board / "README.md").read_text()
+    assert "| distance-weighted-bc" in text and "| bc-union" in text
+    # Installed, the same file is the same agent: its results made by path count, and the board
+    # checks them against the installed form.
+    installed = _installed_as_itself(tmp_path)
     again = cli("run", "--agent", f"{EXAMPLE}:DistanceWeightedBC", *TINY, "--out", out, env=installed).stdout
     assert "0 done, 0 failed, 1 already there" in again
-    board = cli("leaderboard", "--runs", out, "--out", tmp_path / "board", "--bootstrap-resamples", "20", env=installed)
-    assert "| distance-weighted-bc" in (tmp_path / "board" / "README.md").read_text(), board.stdout
+    cli("leaderboard", "--runs", out, "--out", tmp_path / "board2", "--bootstrap-resamples", "20", env=installed)
+    assert "| distance-weighted-bc" in (tmp_path / "board2" / "README.md").read_text()
+
+
+@pytest.mark.slow
+def test_entry_point_agent_is_listed_and_runs(tmp_path, installed_package):
+    listing = cli("list", "agents", env=installed_package).stdout
+    assert "distance-bc" in listing and "[entry-point]" in listing
+    out = tmp_path / "runs"
+    cli("run", "--agent", "distance-bc", *TINY, "--out", out, env=installed_package)
+    record = json.loads(next((out / "distance-bc").rglob("seed0.json")).read_text())
+    assert record["status"] == "ok" and record["agent_target"] == "example_agents:DistanceWeightedBC"

@@ -29,6 +29,8 @@ class BoardOptions:
         "leave agents without the (task, seed) results most agents have out of the aggregates",
         action="store_true",
     )
-    bootstrap_resamples: int = option(
-        1000, "resamples of the cross-task rliable intervals (default 1000, as the paper)", type=count(1)
+    bootstrap_resamples: int | None = option(
+        None,
+        "resamples of the cross-task rliable intervals (default: the ranked profile's, 1000 as the paper; smoke's 100)",
+        type=count(1),
     )

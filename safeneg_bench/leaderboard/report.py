@@ -30,6 +30,7 @@ from safeneg_bench.leaderboard.tables import (
     select_profile,
     task_table,
 )
+from safeneg_bench.profiles import get_profile
 
 INTRO = (
     "Every number is recomputed from the episodes in the result files. Each cell: point estimate"
@@ -97,7 +98,7 @@ def _agent_order(agents) -> list[str]:
 def write_leaderboard(
     runs_dir: str | os.PathLike,
     out: str | os.PathLike,
-    reps: int = 1000,
+    reps: int | None = None,
     profile: str | None = None,
     verified: bool = False,
     agents: list[str] | None = None,
@@ -106,15 +107,16 @@ def write_leaderboard(
     """Write the leaderboard (out: a folder, which gets README.md, or a .md file) with its PNG
     figures beside it; return the markdown's path. Nothing is written if any result is refused.
     ``reps``: bootstrap resamples of the cross-task intervals (rliable's, and the headline's with
-    its per-task ratios); the per-task tables' intervals always use 1000. ``profile``: the one
-    profile ranked (default: the most common). ``verified``: replay the results the board draws
-    on (its profile and agents) from their checkpoints first (:mod:`safeneg_bench.runs.verify`)
-    and refuse the board if one does not replay; results of other profiles and agents are not
-    replayed. ``agents``: rank only these. ``complete_only``: leave agents that lack results most
-    agents have out of the cross-task comparisons (aggregates, probabilities of improvement,
-    headline, performance profiles)."""
+    its per-task ratios; default: the ranked profile's); the per-task tables' intervals always use
+    1000. ``profile``: the one profile ranked (default: the most common). ``verified``: replay the
+    results the board draws on (its profile and agents) from their checkpoints first
+    (:mod:`safeneg_bench.runs.verify`) and refuse the board if one does not replay; results of
+    other profiles and agents are not replayed. ``agents``: rank only these. ``complete_only``:
+    leave agents that lack results most agents have out of the cross-task comparisons
+    (aggregates, probabilities of improvement, headline, performance profiles)."""
     loaded, failed = load_store(runs_dir)
     profile, runs, left_out = select_profile(loaded, profile)
+    reps = reps or get_profile(profile).bootstrap_resamples
     runs = keep_agents(runs, agents)
     replayed = _verify(runs) if verified else 0
     out = Path(out)
