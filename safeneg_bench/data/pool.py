@@ -59,9 +59,10 @@ def task_spec_record(spec: TaskSpec) -> dict:
     return {name: getattr(spec, name) for name in fields}
 
 
-def package_versions() -> dict[str, str | None]:
+def package_versions(packages: tuple[str, ...] = RECIPE_PACKAGES) -> dict[str, str | None]:
+    """Each installed package's version (None where it is not installed)."""
     versions = {}
-    for package in RECIPE_PACKAGES:
+    for package in packages:
         try:
             versions[package] = metadata.version(package)
         except metadata.PackageNotFoundError:

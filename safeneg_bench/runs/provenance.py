@@ -16,6 +16,8 @@ from pathlib import Path
 from packaging.requirements import Requirement
 from packaging.specifiers import SpecifierSet
 
+from safeneg_bench.data.pool import package_versions
+
 PACKAGES = ("safeneg-bench", "numpy", "numba", "torch", "gymnasium", "mujoco", "scipy", "pandas", "rliable", "h5py")
 GIT_COMMIT = re.compile(r"[0-9a-f]{40}(\+dirty)?|unknown")
 
@@ -66,14 +68,8 @@ def cpu_model() -> str:
 
 
 def provenance() -> dict:
-    versions = {}
-    for package in PACKAGES:
-        try:
-            versions[package] = metadata.version(package)
-        except metadata.PackageNotFoundError:
-            versions[package] = None
     return {
-        "versions": versions,
+        "versions": package_versions(PACKAGES),
         "python": platform.python_version(),
         "platform": platform.platform(),
         "cpu": cpu_model(),
