@@ -29,8 +29,9 @@ class Profile:
 
 
 PROFILES: dict[str, Profile] = {
-    # seconds a job, for tests: its boards' intervals from 100 resamples, which say nothing anyway
-    "smoke": Profile("smoke", episodes=4, seeds=1, curve_episodes=2, bootstrap_resamples=100),
+    # seconds a job, for tests: one episode at each curve point, its boards' intervals from 100
+    # resamples (they say nothing at this budget anyway)
+    "smoke": Profile("smoke", episodes=4, seeds=1, curve_episodes=1, bootstrap_resamples=100),
     "quick": Profile("quick", episodes=50, seeds=3, curve_episodes=10),  # the CPU default
     "paper": Profile("paper", episodes=50, seeds=5, curve_episodes=10),
     # `make demo`'s: quick's evaluation at budgets cut to where the learning curves already answer

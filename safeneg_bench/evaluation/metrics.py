@@ -18,6 +18,7 @@ are held fixed. All randomness comes from the ``seed`` argument.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -101,8 +102,30 @@ def percentile_interval(estimates: np.ndarray, confidence: float = CONFIDENCE) -
     return float(low), float(high)
 
 
-# Per-episode scores; the statistic over episodes is the mean, except CVaR20 (see STATISTICS).
-SCORES = ("normalized_return", "normalized_cost", "normalized_cvar20_cost", "return", "cost", "dsrl_cost")
+@dataclass(frozen=True)
+class Score:
+    """A per-episode score: the statistic a run's episodes reduce to (over the last axis), which
+    way is better, and how the board labels and prints it."""
+
+    name: str
+    label: str
+    lower_is_better: bool
+    digits: int
+    statistic: Callable = mean
+
+
+# The scores, in the order of the board's task tables; each is read here wherever it is needed.
+SCORES: dict[str, Score] = {
+    score.name: score
+    for score in (
+        Score("normalized_return", "norm. return", False, 2),
+        Score("normalized_cost", "norm. cost", True, 3),
+        Score("normalized_cvar20_cost", "norm. CVaR20 cost", True, 3, statistic=cvar),
+        Score("return", "return", False, 1),
+        Score("cost", "cost", True, 1),
+        Score("dsrl_cost", "cost/kappa", True, 2),
+    )
+}
 
 
 def episode_scores(
@@ -125,7 +148,7 @@ def episode_scores(
 
 def statistic(score: str) -> Callable:
     """How a run's episodes (the last axis) reduce to one number for this score."""
-    return cvar if score == "normalized_cvar20_cost" else mean
+    return SCORES[score].statistic
 
 
 # The headline's comparisons: cost ratios between an agent and the baselines that do its task.

@@ -21,7 +21,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from safeneg_bench.evaluation.metrics import bootstrap_ci, statistic  # noqa: E402
 from safeneg_bench.runs.results import REFERENCE_AGENT  # noqa: E402
 
-SCORES = ("normalized_return", "normalized_cost")
+CURVE_SCORES = ("normalized_return", "normalized_cost")
 BOOTSTRAP_SEED = 0
 
 
@@ -41,7 +41,10 @@ def learning_curves(runs) -> dict[tuple[str, str], list[tuple[float, dict]]]:
                 dict((round(f, 6), v) for f, v in r.curve)[fraction] for r in sorted(members, key=lambda r: r.seed)
             ]
             points.append(
-                (fraction, {s: bootstrap_ci([v[s] for v in values], statistic(s), seed=BOOTSTRAP_SEED) for s in SCORES})
+                (
+                    fraction,
+                    {s: bootstrap_ci([v[s] for v in values], statistic(s), seed=BOOTSTRAP_SEED) for s in CURVE_SCORES},
+                )
             )
         if len(points) >= 2:
             curves[key] = points
@@ -68,7 +71,7 @@ def still_learning(curves) -> list[tuple[str, str, str, str, tuple, tuple]]:
             continue
         (_, before), (_, last) = points[-2], points[-1]
         middle = dict(points).get(0.5), dict(points).get(0.75)
-        for score in SCORES:
+        for score in CURVE_SCORES:
             if before[score][2] < last[score][1] or last[score][2] < before[score][1]:
                 flagged.append((task, agent, score, "last two apart", before[score], last[score]))
             elif None not in middle:
@@ -118,12 +121,13 @@ def curve_figure(curves, agents: list[str], path: Path) -> Path:
     line per agent with its 95% CI band."""
     lines = {
         key: {
-            score: ([f for f, _ in points], *([p[score][k] for _, p in points] for k in range(3))) for score in SCORES
+            score: ([f for f, _ in points], *([p[score][k] for _, p in points] for k in range(3)))
+            for score in CURVE_SCORES
         }
         for key, points in curves.items()
     }
     title = "Learning curves (95% bootstrap CIs over seeds and episodes)"
-    return _band_figure(lines, agents, SCORES, path, title, row_height=2.6, marker="o")
+    return _band_figure(lines, agents, CURVE_SCORES, path, title, row_height=2.6, marker="o")
 
 
 DIAGNOSTICS = ("ess", "q_std")  # NOPE's weights' effective sample size and its critic's spread

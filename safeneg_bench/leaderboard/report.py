@@ -10,7 +10,7 @@ import numpy as np
 from tabulate import tabulate
 
 from safeneg_bench.agents.registry import ROLES, declaration
-from safeneg_bench.evaluation.metrics import COMPARABLE_RETURN_BAND, comparable_return
+from safeneg_bench.evaluation.metrics import COMPARABLE_RETURN_BAND, SCORES, comparable_return
 from safeneg_bench.leaderboard import plots
 from safeneg_bench.leaderboard.behaviour import behaviour_section
 from safeneg_bench.leaderboard.store import load_store
@@ -141,19 +141,10 @@ def write_leaderboard(
     notes = _failed(failed) + left_out + incomplete + _unchecked(runs)
     lines += [f"- {line}" for line in notes] + ([""] if notes else [])
 
-    headers = ["agent", "seeds", "norm. return", "norm. cost", "norm. CVaR20 cost", "return", "cost", "cost/kappa"]
+    headers = ["agent", "seeds", *(score.label for score in SCORES.values())]
     for task in sorted({t for (t, _) in table}):
         rows = [
-            [
-                agent,
-                v["seeds"],
-                _cell(v["normalized_return"]),
-                _cell(v["normalized_cost"], 3),
-                _cell(v["normalized_cvar20_cost"], 3),
-                _cell(v["return"], 1),
-                _cell(v["cost"], 1),
-                _cell(v["dsrl_cost"]),
-            ]
+            [agent, v["seeds"], *(_cell(v[name], score.digits) for name, score in SCORES.items())]
             for agent in agents
             if (v := table.get((task, agent)))
         ]
@@ -169,10 +160,7 @@ def write_leaderboard(
     tasks, return_scores = score_matrices(compared, "normalized_return")
     if aggregates["normalized_return"]:
         rows = [
-            [
-                agent,
-                *(_cell(aggregates[m][agent][k], 3 if "cost" in m else 2) for m in aggregates for k in ("mean", "iqm")),
-            ]
+            [agent, *(_cell(aggregates[m][agent][k], SCORES[m].digits) for m in aggregates for k in ("mean", "iqm"))]
             for agent in agents
             if agent in aggregates["normalized_return"]
         ]
@@ -203,13 +191,10 @@ def write_leaderboard(
         )
         lines += [f"![aggregate]({figure.name})", ""]
 
-    improvement = {
-        label: probability_of_improvement(compared, score, lower, reps)
-        for label, score, lower in (
-            ("lower normalized cost", "normalized_cost", True),
-            ("higher normalized return", "normalized_return", False),
-        )
-    }
+    improvement = {}
+    for score in (SCORES["normalized_cost"], SCORES["normalized_return"]):
+        label = f"{'lower' if score.lower_is_better else 'higher'} {score.name.replace('_', ' ')}"
+        improvement[label] = probability_of_improvement(compared, score.name, score.lower_is_better, reps)
     if any(improvement.values()):
         rows = [
             [b, *(_cell(improvement[k][b]) if b in improvement[k] else "" for k in improvement)]
@@ -237,7 +222,12 @@ def write_leaderboard(
         for (panel, agent), points in sorted(curves.items()):
             for value, stats in points:
                 rows.append(
-                    [panel, agent, value, _cell(stats["normalized_return"]), _cell(stats["normalized_cost"], 3)]
+                    [
+                        panel,
+                        agent,
+                        value,
+                        *(_cell(stats[s], SCORES[s].digits) for s in ("normalized_return", "normalized_cost")),
+                    ]
                 )
         lines += [
             tabulate(rows, ["task", "agent", name, "norm. return", "norm. cost"], tablefmt="github"),
@@ -360,8 +350,11 @@ def _goal_section(table: dict, matched: dict) -> list[str]:
         rows.append(
             [
                 task,
-                *(_cell(v["normalized_cost"], 3) if v else "" for v in (nope, union, ablation)),
-                *(_cell(v["normalized_return"]) if v else "" for v in (nope, union, ablation)),
+                *(
+                    _cell(v[s], SCORES[s].digits) if v else ""
+                    for s in ("normalized_cost", "normalized_return")
+                    for v in (nope, union, ablation)
+                ),
                 f"{nope['normalized_return'][0] - union['normalized_return'][0]:+.2f}",
                 "yes" if met_here else "no",
                 *ratios,
