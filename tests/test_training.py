@@ -4,6 +4,7 @@ agent's prepare and update."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 from torch import nn
 
@@ -56,3 +57,14 @@ def test_fit_is_a_stack_of_one():
     agent = Counting()
     log = agent.fit(toy_agent_data(), Budget("test", 20), seed=3)
     assert [entry["update"] for entry in log] == sorted(log_steps(20)) and agent.seeds == [3]
+
+
+def test_an_agent_without_its_update_cannot_be_built_and_says_which_hook_it_lacks():
+    class NoUpdate(Trainer):
+        name = "no-update"
+
+        def prepare(self, data, updates):
+            pass
+
+    with pytest.raises(TypeError, match="NoUpdate with abstract method update"):
+        NoUpdate()

@@ -35,6 +35,7 @@ diagnostics that it computes at its log points only). The agent still writes ``s
 
 from __future__ import annotations
 
+import abc
 from collections.abc import Sequence
 from typing import ClassVar
 
@@ -47,21 +48,22 @@ from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.data.views import AgentData
 
 
-class Trainer(SeedStack):
-    """``fit_seeds`` from an agent's ``prepare`` and ``update`` (module docstring)."""
+class Trainer(SeedStack, abc.ABC):
+    """``fit_seeds`` from an agent's ``prepare`` and ``update`` (module docstring). Both are
+    abstract: a class that lacks one cannot be constructed, and says which it lacks."""
 
     name: ClassVar[str]
     # Attributes that prepare or update set and acting, saving and seed_agent do not read.
     training_state: ClassVar[tuple[str, ...]] = ()
 
+    @abc.abstractmethod
     def prepare(self, data: list[AgentData], updates: int) -> None:
         """Networks, optimizers and samplers for ``updates`` updates on ``data`` (one
         :class:`AgentData` per seed of ``self.seeds``)."""
-        raise NotImplementedError(f"{type(self).__name__} trains with Trainer but defines no prepare")
 
+    @abc.abstractmethod
     def update(self, step: int) -> dict[str, torch.Tensor]:
         """Update ``step`` (1-based) of every seed; returns the per-seed values [K] to log."""
-        raise NotImplementedError(f"{type(self).__name__} trains with Trainer but defines no update")
 
     def start(self, data: list[AgentData], seeds: Sequence[int], updates: int, device: str = "cpu") -> None:
         """Seeding and ``prepare``: what ``fit_seeds`` does before its first update."""

@@ -30,7 +30,7 @@ from safeneg_bench.leaderboard.tables import (
     select_profile,
     task_table,
 )
-from safeneg_bench.profiles import get_profile
+from safeneg_bench.profiles import PROFILES, get_profile
 
 INTRO = (
     "Every number is recomputed from the episodes in the result files. Each cell: point estimate"
@@ -539,8 +539,6 @@ def _config_values(config: dict, words) -> str:
 def _schedule(declared: dict | None) -> str:
     """What an agent's ``schedule`` makes of each profile's budget under its config, as its own
     process says ("" for an agent without one, or whose code is not here)."""
-    from safeneg_bench.profiles import PROFILES
-
     schedules = (declared or {}).get("schedules", {})
     return "; ".join(
         f"{p}: " + ", ".join(f"{k} {v:g}" for k, v in schedules[p].items()) for p in schedules if p in PROFILES
