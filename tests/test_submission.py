@@ -14,34 +14,30 @@ EXAMPLE = ROOT / "docs" / "examples" / "distance_weighted_bc.py"
 TINY = [*TINY, "--workers", "1", "--task", "point-circle2"]
 
 
+def _installed(tmp_path, module: str, entry_point: str) -> dict:
+    """The environment of a machine where pip installed the package ``example_agents`` with the
+    example agent as ``example_agents.<module>`` (a copy as ``__init__``, else a link to the
+    example's own file) and the entry point ``entry_point = ...:DistanceWeightedBC``."""
+    package = tmp_path / "site" / "example_agents"
+    package.mkdir(parents=True)
+    if module == "__init__":
+        (package / "__init__.py").write_text(EXAMPLE.read_text())
+    else:
+        (package / "__init__.py").write_text("")
+        (package / f"{module}.py").symlink_to(EXAMPLE)  # the installed module is that file
+    info = package.parent / "example_agents-0.1.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: example-agents\nVersion: 0.1\n")
+    target = "example_agents" if module == "__init__" else f"example_agents.{module}"
+    (info / "entry_points.txt").write_text(f"[safeneg_bench.agents]\n{entry_point} = {target}:DistanceWeightedBC\n")
+    site = str(package.parent)
+    return dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [site, os.environ.get("PYTHONPATH")])))
+
+
 @pytest.fixture
 def installed_package(tmp_path):
     """A package with an entry point, on sys.path the way pip would lay it out."""
-    site = tmp_path / "site"
-    (site / "example_agents").mkdir(parents=True)
-    (site / "example_agents" / "__init__.py").write_text(EXAMPLE.read_text())
-    info = site / "example_agents-0.1.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: example-agents\nVersion: 0.1\n")
-    (info / "entry_points.txt").write_text("[safeneg_bench.agents]\ndistance-bc = example_agents:DistanceWeightedBC\n")
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(site), os.environ.get("PYTHONPATH")])))
-    return env
-
-
-def _installed_as_itself(tmp_path) -> dict:
-    """The example's own file installed as a package's module, with an entry point of its class's
-    name: the environment of a machine where ``pip install`` put it there."""
-    site = tmp_path / "site"
-    (site / "example_agents").mkdir(parents=True)
-    (site / "example_agents" / "__init__.py").write_text("")
-    (site / "example_agents" / "agent.py").symlink_to(EXAMPLE)  # the installed module is that file
-    info = site / "example_agents-0.1.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: example-agents\nVersion: 0.1\n")
-    (info / "entry_points.txt").write_text(
-        "[safeneg_bench.agents]\ndistance-weighted-bc = example_agents.agent:DistanceWeightedBC\n"
-    )
-    return dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(site), os.environ.get("PYTHONPATH")])))
+    return _installed(tmp_path, "__init__", "distance-bc")
 
 
 @pytest.mark.slow
@@ -55,7 +51,7 @@ def test_example_agent_by_path_conforms_and_reaches_the_leaderboard(tmp_path):
     assert "| distance-weighted-bc" in text and "| bc-union" in text
     # Installed, the same file is the same agent: its results made by path count, and the board
     # checks them against the installed form.
-    installed = _installed_as_itself(tmp_path)
+    installed = _installed(tmp_path, "agent", "distance-weighted-bc")  # the same file, under its class's name
     again = cli("run", "--agent", f"{EXAMPLE}:DistanceWeightedBC", *TINY, "--out", out, env=installed).stdout
     assert "0 done, 0 failed, 1 already there" in again
     cli("leaderboard", "--runs", out, "--out", tmp_path / "board2", "--bootstrap-resamples", "20", env=installed)
