@@ -81,7 +81,7 @@ def _button_runs() -> list[RunConfig]:
         *(
             RunConfig(
                 f"lag-{limit:g}",
-                1_000_000,
+                3_000_000,
                 250_000,
                 cost_limit=limit,
                 init_from="reckless",
