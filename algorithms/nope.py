@@ -37,10 +37,20 @@ Jacobian-vector product (dv/da) eps is pushed forward through the layers togethe
 forward pass (forward mode), instead of the reverse-mode pass the paper mentions: the same
 estimator, without building a backward graph (the target is not differentiated).
 
-Warm-up (Fig. 3): during the first ``warmup_fraction`` of the updates (the paper: 1e4 of 1e6)
-Q (and V) are not updated and the weights are uniform, w_i = 1/B, i.e. pure flow behaviour
-cloning on D_U; afterwards every update does one Q step, one Polyak step, one V step (advantage
-weighting) and one weighted flow step.
+Warm-up (Fig. 3): during the first ``warmup_fraction`` of the updates (the paper: 1e4 of 1e6;
+200 of the quick profile's 20,000 here) Q (and V) are not updated and the weights are uniform,
+w_i = 1/B, i.e. pure flow behaviour cloning on D_U; afterwards every update does one Q step, one
+Polyak step, one V step (advantage weighting) and one weighted flow step.
+
+Held-out pairs and early stopping (not in the paper): ``heldout_fraction`` of D_U's and of D_N's
+trajectories are kept out of the critic's pairs (the flow still learns from all of D_U), and a
+fixed set of pairs drawn from them scores the critic every ``heldout_every`` updates by its
+Bradley-Terry loss (ln 2 for a critic that knows nothing). Trained to the end, the critic's loss
+on held-out pairs and on its own pairs alike is lowest a few hundred updates after the warm-up
+and then rises several-fold while its ranking of union segments does not improve (its logits
+grow overconfident; docs/agents/nope.md). So each seed's critic stops after ``critic_patience``
+scorings without a new lowest held-out loss and is set back to the critic of that loss (Q and its
+target); V and the weighted flow train on. ``critic_patience = None`` trains Q to the end.
 
 Acting: the ODE da/dt = v_theta(a, s, t) is integrated from t = 0 to 1 with ``ode_steps`` Euler
 steps from a_0 ~ N(0, I), the source the flow was trained from (starting at a_0 = 0, a point the
@@ -51,10 +61,11 @@ row, independent of the batch it arrives in, and runs reproduce. With ``act_samp
 each row draws K such starts and keeps the end point with the highest Q (best-of-K).
 
 Training diagnostics: fit() returns a list of dicts (``log_points`` of them, evenly spread, the
-last update included) with the critic's spread ``q_std``, the implied reward's
-``implied_reward_mean`` / ``implied_reward_std``, the weights' effective sample size ``ess``
-(1 / sum w_i^2, computed every update, averaged since the previous log point), the losses and a
-few more; they are computed at the log points only.
+last update included) with the critic read on fixed pairs of its own data (its losses, its spread
+``q_std``, the implied reward's ``implied_reward_mean`` / ``implied_reward_std``) and on the
+held-out pairs (``heldout_preference_loss``), whether it still trains, the weights' effective
+sample size ``ess`` (1 / sum w_i^2, computed every update, averaged since the previous log point)
+and a few more; they are computed at the log points only.
 
 Choices the paper leaves open (see docs/agents/nope.md for the reasoning and the measurements):
 - actions are mapped to [-1, 1] by the action bounds before the flow and the critic see them,
@@ -98,6 +109,7 @@ from safeneg_bench.agents.nn import (
 from safeneg_bench.agents.preference import (
     SegmentBatch,
     bradley_terry_loss,
+    hold_out,
     masked_mean,
     masked_segment_sum,
     polyak_update,
@@ -131,7 +143,8 @@ class NOPEConfig:
     flow_hidden: tuple[int, ...] = (256, 256)
     q_hidden: tuple[int, ...] = (256, 256)
     flow_learning_rate: float = 3e-4
-    q_learning_rate: float = 3e-4
+    # Q's and V's; at 3e-4 (IPL's) the critic's held-out loss on Point-Goal1 never falls below ln 2
+    q_learning_rate: float = 1e-4
     flow_batch_size: int = 64  # segments of H steps per flow update (the softmax runs over them)
     preference_batch_size: int = 16  # (union, non-preferred) segment pairs per Q update
     ode_steps: int = 10  # Euler steps of act()
@@ -139,6 +152,14 @@ class NOPEConfig:
     target_clipping: bool = True  # clip the soft target to +-1 / (lambda (1 - gamma))
     act_samples: int = 1  # K: act() keeps the best of K flow samples by Q (1: one sample)
     log_points: int = 25  # entries of the training log fit() returns
+    # D_U's and D_N's trajectories kept out of the critic's pairs; a fixed set of pairs drawn from
+    # them scores the critic (``heldout_preference_loss``; ln 2 = 0.69: it knows nothing).
+    heldout_fraction: float = 0.1
+    heldout_pairs: int = 256
+    heldout_every: int = 250  # updates between scorings of the critic on the held-out pairs
+    # The critic stops training after this many scorings without a new lowest held-out loss and
+    # is set back to the critic of that lowest loss (None: Q trains to the end, as in Fig. 3).
+    critic_patience: int | None = 8
 
 
 class VectorField(nn.Module):
@@ -395,9 +416,15 @@ class NOPE(Trainer):
     # What act(), save() and the diagnostics need stays after training; this goes.
     training_state = (
         "_data",
+        "_critic_data",
+        "_logged_pairs",
+        "_heldout_pairs",
+        "_critic_best",
+        "_critic_best_loss",
+        "_critic_best_update",
+        "_critic_misses",
+        "_critic_training",
         "_generators",
-        "_log_rngs",
-        "_log_generators",
         "_flow_optimizer",
         "_q_optimizer",
         "_value_optimizer",
@@ -422,8 +449,26 @@ class NOPE(Trainer):
         self._to(self.device)
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
         self._generators = seed_generators(seeds, self.device)
-        self._log_rngs = [np.random.default_rng(seed + 1) for seed in seeds]
-        self._log_generators = seed_generators([seed + 1 for seed in seeds], self.device)
+        # The critic learns from pairs of the kept trajectories and is scored on the held-out ones;
+        # the log reads the critic on fixed pairs of both (own random streams: logging never
+        # changes what training draws).
+        scoring_rngs = [np.random.default_rng((seed, 2)) for seed in seeds]
+        split = [hold_out(d, cfg.heldout_fraction, rng) for d, rng in zip(data, scoring_rngs)]
+        self._critic_data = [kept for kept, _ in split]
+        heldout = [held for _, held in split]
+        self._logged_pairs = sample_seed_pairs(
+            self._critic_data, scoring_rngs, cfg.heldout_pairs, cfg.horizon, self.device
+        )
+        self._heldout_pairs = None
+        if all(held is not None for held in heldout):
+            self._heldout_pairs = sample_seed_pairs(heldout, scoring_rngs, cfg.heldout_pairs, cfg.horizon, self.device)
+        # Early stopping of the critic, per seed: its lowest held-out loss so far, that critic's
+        # parameters (Q and its target), scorings since, and whether it still trains.
+        self._critic_best = [p.detach().clone() for p in self._critic_parameters()]
+        self._critic_best_loss = [math.inf] * len(seeds)
+        self._critic_best_update = [0] * len(seeds)
+        self._critic_misses = [0] * len(seeds)
+        self._critic_training = [True] * len(seeds)
         self._flow_optimizer = torch.optim.Adam(self.field.parameters(), lr=cfg.flow_learning_rate)
         self._q_optimizer = torch.optim.Adam(self.q.parameters(), lr=cfg.q_learning_rate)
         self._value_optimizer = torch.optim.Adam(self.value.parameters(), lr=cfg.q_learning_rate)
@@ -471,6 +516,52 @@ class NOPE(Trainer):
             **target,
         }
 
+    def _training_q_loss(self, pairs, generators, training: list[bool]) -> torch.Tensor:
+        """The Q loss of a seed whose critic still trains; 0 (no graph, no random draw) for one
+        that has stopped."""
+        if not training[0]:
+            return torch.zeros(1, device=self.device)
+        return self._q_loss(pairs, generators)[0]
+
+    def _critic_parameters(self) -> list[torch.Tensor]:
+        return [*self.q.parameters(), *self.q_target.parameters()]
+
+    @torch.no_grad()
+    def _critic_scores(self, pairs) -> dict[str, torch.Tensor]:
+        """:meth:`_q_loss`'s statistics on fixed pairs, with a' drawn from generators made afresh
+        for each call: a deterministic function of the networks, the same at every scoring."""
+        generators = seed_generators([seed + 1 for seed in self.seeds], self.device)
+        return per_seed(self._q_loss, pairs, generators)[1]
+
+    @torch.no_grad()
+    def _hold_stopped_critics(self) -> None:
+        """Seeds whose critic has stopped keep their best critic: the stacked step just moved
+        every seed's parameters (Adam moves them on a zero gradient too)."""
+        for k, training in enumerate(self._critic_training):
+            if not training:
+                for param, best in zip(self._critic_parameters(), self._critic_best):
+                    param[k] = best[k]
+
+    @torch.no_grad()
+    def _score_critics(self, step: int) -> None:
+        """Early stopping: each training critic scored on the held-out pairs; a new lowest loss
+        is kept (Q and its target), and ``critic_patience`` scorings without one stop that seed's
+        critic and set it back to the kept one."""
+        losses = self._critic_scores(self._heldout_pairs)["preference_loss"]
+        for k, loss in enumerate(losses.tolist()):
+            if not self._critic_training[k]:
+                continue
+            if loss < self._critic_best_loss[k]:
+                self._critic_best_loss[k], self._critic_best_update[k], self._critic_misses[k] = loss, step, 0
+                for param, best in zip(self._critic_parameters(), self._critic_best):
+                    best[k] = param[k]
+                continue
+            self._critic_misses[k] += 1
+            if self._critic_misses[k] >= self.config.critic_patience:
+                self._critic_training[k] = False
+                for param, best in zip(self._critic_parameters(), self._critic_best):
+                    param[k] = best[k]
+
     def _weights(self, segments: SegmentBatch, step: int) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Uniform during the warm-up (Fig. 3, line 9) and for flow BC; after it, the softmax of
         the segment energies (module docstring), [K, B]. Also returns Q at the segments' steps (or None)."""
@@ -514,11 +605,17 @@ class NOPE(Trainer):
         cfg = self.config
         segments = sample_seed_segments(self._data, self.rngs, cfg.flow_batch_size, cfg.horizon, self.device)
         if step > self._warmup and self._trains_critic:
-            pairs = sample_seed_pairs(self._data, self.rngs, cfg.preference_batch_size, cfg.horizon, self.device)
-            q_loss, stats = per_seed(self._q_loss, pairs, self._generators)
-            self._step(self._q_optimizer, q_loss)
-            polyak_update(self.q_target, self.q, cfg.tau)
-            self._last.update({f"critic_{k}": v for k, v in stats.items()})
+            # Drawn at every update, whichever critics have stopped: a seed's batches do not
+            # depend on when another seed's critic stops.
+            pairs = sample_seed_pairs(self._critic_data, self.rngs, cfg.preference_batch_size, cfg.horizon, self.device)
+            if any(self._critic_training):
+                q_loss = per_seed(self._training_q_loss, pairs, self._generators, self._critic_training)
+                self._step(self._q_optimizer, q_loss)
+                polyak_update(self.q_target, self.q, cfg.tau)
+                self._hold_stopped_critics()
+            scoring = self._heldout_pairs is not None and cfg.critic_patience is not None and any(self._critic_training)
+            if scoring and (step - self._warmup) % cfg.heldout_every == 0:
+                self._score_critics(step)
         weights, q_values = per_seed(self._weights, segments, step)
         if q_values is not None and cfg.weighting == "advantage":
             value_loss, advantage = per_seed(self._value_loss, segments, q_values)
@@ -541,9 +638,8 @@ class NOPE(Trainer):
 
     @torch.no_grad()
     def log_entries(self, step: int, last: dict[str, torch.Tensor]) -> list[dict]:
-        """Each seed's training-log entry after update ``step``, from that update's tensors (and
-        a fresh critic evaluation in the warm-up, where Q is not trained)."""
-        cfg = self.config
+        """Each seed's training-log entry after update ``step``: the flow's from that update's
+        tensors, the critic's from fixed pairs of its own data and of the held-out data."""
         weights = last["weights"]
         columns = {
             "ess": self._ess_sum / max(self._ess_count, 1),
@@ -554,30 +650,28 @@ class NOPE(Trainer):
         self._ess_sum, self._ess_count = 0.0, 0
         entries = [{"update": step} for _ in self.seeds]
         if self._trains_critic:
-            if "critic_q" not in last or step <= self._warmup:  # the warm-up: Q as it stands, not trained
-                # Own random streams: logging never changes what training draws.
-                pairs = sample_seed_pairs(
-                    self._data, self._log_rngs, cfg.preference_batch_size, cfg.horizon, self.device
-                )
-                stats = per_seed(self._q_loss, pairs, self._log_generators)[1]
-                last.update({f"critic_{k}": v for k, v in stats.items()})
-            columns.update(q_loss=last["critic_loss"], preference_loss=last["critic_preference_loss"])
+            critic = self._critic_scores(self._logged_pairs)  # fixed pairs of the critic's own data
+            columns.update(q_loss=critic["loss"], preference_loss=critic["preference_loss"])
+            if self._heldout_pairs is not None:
+                columns["heldout_preference_loss"] = self._critic_scores(self._heldout_pairs)["preference_loss"]
         if "advantage" in last:
             columns["value_loss"] = last["value_loss"]
         for k, entry in enumerate(entries):
             entry.update({key: float(value[k]) for key, value in columns.items()})
             if self._trains_critic:
-                mask = last["critic_mask"][k] > 0
-                q, reward = last["critic_q"][k][mask], last["critic_reward"][k][mask]
+                mask = critic["mask"][k] > 0
+                q, reward = critic["q"][k][mask], critic["reward"][k][mask]
                 entry.update(
                     {
                         "q_mean": float(q.mean()),
                         "q_std": float(q.std()),
                         "implied_reward_mean": float(reward.mean()),
                         "implied_reward_std": float(reward.std()),
-                        "a_prime_outside": float(last["critic_a_prime_outside"][k][mask].mean()),
-                        "target_clipped": float(last["critic_target_clipped"][k][mask].mean()),
-                        "log_pi_mean": float(last["critic_log_pi"][k][mask].mean()),
+                        "a_prime_outside": float(critic["a_prime_outside"][k][mask].mean()),
+                        "target_clipped": float(critic["target_clipped"][k][mask].mean()),
+                        "log_pi_mean": float(critic["log_pi"][k][mask].mean()),
+                        "critic_training": float(self._critic_training[k]),
+                        "critic_best_update": self._critic_best_update[k],
                     }
                 )
             if "advantage" in last:

@@ -101,8 +101,18 @@ def test_stacked_seeds_train_and_act_as_separate_runs(name, seed_data, tmp_path)
 # Odd sizes: a seed's rows then fill neither whole vector registers nor whole blocks of a matrix
 # kernel, and the parts of seeds 1 and 2 start off the allocator's alignment inside a stack: where
 # a stack's arithmetic, computed over all its seeds at once, would differ from one seed's.
+# NOPE's critics are scored at every update on a third of the data and stop after 3 scorings
+# without a new best, so that the seeds of a stack stop at different updates.
 NOPE_ODD = dict(
-    flow_hidden=(24, 20), q_hidden=(24, 20), flow_batch_size=7, preference_batch_size=5, horizon=7, warmup_fraction=0.1
+    flow_hidden=(24, 20),
+    q_hidden=(24, 20),
+    flow_batch_size=7,
+    preference_batch_size=5,
+    horizon=7,
+    warmup_fraction=0.1,
+    heldout_fraction=0.3,
+    heldout_every=1,
+    critic_patience=3,
 )
 ODD = {
     "bc-union": BCConfig(hidden=(24, 20), batch_size=13),
@@ -141,6 +151,9 @@ def test_a_seed_trains_bit_for_bit_alike_alone_and_in_a_stack(name, pool_seed_da
     obs = np.concatenate([d.union.observations[:20] for d in data])
     stacked = agent_class(ODD[name])
     logs = stacked.fit_seeds(data, budget, SEEDS)
+    if name in ("nope", "nope-eq8"):  # critics stopped, not all at once
+        stopped = [next((e["update"] for e in log if not e["critic_training"]), None) for log in logs]
+        assert any(stopped) and len(set(stopped)) > 1, stopped
     for k, seed in enumerate(SEEDS):  # seed 0 first in the stack, the others at an offset in it
         single = agent_class(ODD[name])
         assert_logs_equal(logs[k], single.fit(data[k], budget, seed))

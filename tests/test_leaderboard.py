@@ -481,7 +481,13 @@ def test_training_diagnostics_show_the_critic_still_growing_or_levelled(tmp_path
             log, updates = (), declared_updates(agent)
             if agent in ("nope", "dwbc"):  # nope's critic levels off at 50; dwbc logs no ess / q_std
                 log = tuple(
-                    {"update": u, "ess": 24.0 + seed, "q_std": min(u / updates, 0.5) * 100, "loss": 1.0}
+                    {
+                        "update": u,
+                        "ess": 24.0 + seed,
+                        "q_std": min(u / updates, 0.5) * 100,
+                        "heldout_preference_loss": 0.5 + u / updates,  # lowest 0.6 at the first entry
+                        "loss": 1.0,
+                    }
                     if agent == "nope"
                     else {"update": u, "loss": 1.0}
                     for u in range(updates // 10, updates + 1, updates // 10)
@@ -493,7 +499,7 @@ def test_training_diagnostics_show_the_critic_still_growing_or_levelled(tmp_path
     assert fractions[0] == 0.1 and fractions[-1] == 1.0 and q_std.shape == (2, 10)
     text = write_leaderboard(out, tmp_path / "board", reps=50).read_text()
     row = next(line for line in text.splitlines() if line.startswith("| ant-velocity | nope"))
-    assert [float(cell) for cell in row.strip("|").split("|")[2:]] == [24.5, 50.0, 50.0, 1.0]
+    assert [float(cell) for cell in row.strip("|").split("|")[2:]] == [24.5, 50.0, 50.0, 1.0, 0.6, 1.5]
     assert (tmp_path / "board" / "training_diagnostics.png").stat().st_size > 1000
 
 

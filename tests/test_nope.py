@@ -13,7 +13,7 @@ from gymnasium.spaces import Box
 
 from safeneg_bench.agents.diagnostics import auc, segment_energy_auc
 from safeneg_bench.agents.nn import StackedLinear
-from safeneg_bench.agents.preference import SegmentBatch, masked_segment_sum
+from safeneg_bench.agents.preference import SegmentBatch, hold_out, masked_segment_sum
 from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.agents.registry import resolve_agent
 from safeneg_bench.algorithms.nope import (
@@ -254,11 +254,59 @@ def test_training_log_contract_and_ess_floor():
     assert updates == sorted(set(updates)) and max(np.diff(updates)) <= 2 * 400 / (len(log) - 1)
     for entry in log:
         assert isinstance(entry["update"], int)
-        for key in ("q_std", "implied_reward_mean", "implied_reward_std", "ess", "flow_loss", "q_loss"):
+        for key in (
+            "q_std",
+            "implied_reward_mean",
+            "implied_reward_std",
+            "ess",
+            "flow_loss",
+            "q_loss",
+            "heldout_preference_loss",
+        ):
             assert isinstance(entry[key], float) and math.isfinite(entry[key]), (key, entry)
     # ESS of the 64 flow weights: 64 in the warm-up, then above a floor (eq. 8 as printed falls to 1-2).
     assert log[0]["ess"] == pytest.approx(64.0)
     assert min(entry["ess"] for entry in log) > 16
+
+
+def test_hold_out_splits_each_set_by_trajectory():
+    data, _ = toy_preference_data(n=10)  # D_U 20 trajectories, D_N 10
+    kept, held = hold_out(data, 0.1, np.random.default_rng(0))
+    assert (kept.union.num_trajectories, held.union.num_trajectories) == (18, 2)
+    assert (kept.non_preferred.num_trajectories, held.non_preferred.num_trajectories) == (9, 1)
+    for part in ("union", "non_preferred"):
+        whole, a, b = (getattr(d, part).observations for d in (data, kept, held))
+        rows = {row.tobytes() for row in whole}
+        assert len(a) + len(b) == len(whole) and {r.tobytes() for r in a} | {r.tobytes() for r in b} == rows
+        assert not {r.tobytes() for r in a} & {r.tobytes() for r in b}  # whole trajectories, no step shared
+    assert hold_out(data, 0.0, np.random.default_rng(0)) == (data, None)
+    one = toy_preference_data(n=1)[0]  # D_N of one trajectory: nothing to spare
+    assert hold_out(one, 0.5, np.random.default_rng(0))[1] is None
+
+
+def test_critic_stops_at_its_lowest_heldout_loss_and_keeps_that_critic():
+    data, _ = toy_preference_data(n=20)
+    config = NOPEConfig(**SMALL, warmup_fraction=0.05, heldout_every=10, critic_patience=3)
+    agent = NOPE(config)
+    agent.start([data], [0], 800)
+    scores, frozen, score = {}, None, agent._critic_scores
+
+    def recorded(pairs):  # the held-out losses the stopping rule reads
+        out = score(pairs)
+        scores[step] = float(out["preference_loss"][0])
+        return out
+
+    agent._critic_scores = recorded
+    for step in range(1, 801):
+        agent.update(step)
+        if frozen is None and not agent._critic_training[0]:
+            frozen = step
+            parameters = [p.detach().clone() for p in agent._critic_parameters()]
+    assert frozen is not None and frozen < 800
+    best = min(scores, key=scores.get)
+    assert agent._critic_best_update[0] == best and frozen == best + 3 * 10  # three scorings without a new best
+    assert all(torch.equal(a, b) for a, b in zip(parameters, agent._critic_parameters()))  # held since
+    assert scores[best] < math.log(2)  # it ranks pairs from trajectories it never trained on
 
 
 def test_soft_target_clamps_a_prime_and_clips_to_the_bound():

@@ -121,6 +121,30 @@ def sample_seed_segments(
     )
 
 
+def hold_out(data: AgentData, fraction: float, rng: np.random.Generator) -> tuple[AgentData, AgentData | None]:
+    """``data`` split by trajectory into (kept, held out): ``fraction`` of D_U's and of D_N's
+    trajectories (rounded, at least one of each and never all) go to the held-out part, drawn by
+    ``rng``. Pairs drawn from the held-out part score a critic on segments it never trained on,
+    from trajectories it never saw. Held out is None when either set is too small to spare one
+    (fewer than two trajectories) or ``fraction`` is 0."""
+    parts = []
+    for trajectories in (data.union, data.non_preferred):
+        n = trajectories.num_trajectories
+        held = min(max(int(round(fraction * n)), 1), n - 1) if fraction > 0 else 0
+        order = rng.permutation(n)
+        parts.append((np.sort(order[held:]), np.sort(order[:held])))
+    (union_kept, union_held), (negative_kept, negative_held) = parts
+    if len(union_held) == 0 or len(negative_held) == 0:
+        return data, None
+    kept = dataclasses.replace(
+        data, union=data.union.subset(union_kept), non_preferred=data.non_preferred.subset(negative_kept)
+    )
+    held = dataclasses.replace(
+        data, union=data.union.subset(union_held), non_preferred=data.non_preferred.subset(negative_held)
+    )
+    return kept, held
+
+
 def masked_segment_sum(values: torch.Tensor, mask: torch.Tensor, discount: float = 1.0) -> torch.Tensor:
     """sum_h discount^h * values[..., h] over the valid steps: [..., B, H] -> [..., B].
 

@@ -130,7 +130,9 @@ def curve_figure(curves, agents: list[str], path: Path) -> Path:
     return _band_figure(lines, agents, CURVE_SCORES, path, title, row_height=2.6, marker="o")
 
 
-DIAGNOSTICS = ("ess", "q_std")  # NOPE's weights' effective sample size and its critic's spread
+# NOPE's weights' effective sample size, its critic's spread and the critic's Bradley-Terry loss
+# on pairs of trajectories it never trained on (ln 2: it knows nothing)
+DIAGNOSTICS = ("ess", "q_std", "heldout_preference_loss")
 
 
 def training_diagnostics(runs, keys=DIAGNOSTICS) -> dict[tuple[str, str], dict[str, tuple[np.ndarray, np.ndarray]]]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from collections import Counter, defaultdict
 from pathlib import Path
@@ -462,6 +463,11 @@ def _diagnostics_section(ranked, agents, folder: Path) -> list[str]:
             row += [f"{before:.1f}", f"{end:.1f}", f"{end / before:.2f}" if before > 0 else ""]
         else:
             row += ["", "", ""]
+        if "heldout_preference_loss" in series:
+            x, values = series["heldout_preference_loss"]
+            row += [f"{values.min(1).mean():.2f}", f"{values[:, -1].mean():.2f}"]
+        else:
+            row += ["", ""]
         rows.append(row)
     return [
         "## Training diagnostics",
@@ -470,11 +476,22 @@ def _diagnostics_section(ranked, agents, folder: Path) -> list[str]:
         " weights (64: uniform, 1: one segment takes all), averaged over the updates since the log's previous"
         " entry; `q_std` the critic's standard deviation over a preference batch. Means over seeds at the"
         " end of training and, for `q_std`, at 75% of the budget: a ratio near 1 means the critic's spread"
-        " has stopped growing.",
+        " has stopped growing; `heldout_preference_loss` the critic's Bradley-Terry loss on a fixed set of"
+        " (D_U, D_N) segment pairs from trajectories it never trained on, lowest over training and at the"
+        f" end: below ln 2 = {math.log(2):.2f} the critic ranks segments it has not seen.",
         "",
         tabulate(
             rows,
-            ["task", "agent", "ess at the end (of 64)", "q_std at 75%", "q_std at the end", "end / 75%"],
+            [
+                "task",
+                "agent",
+                "ess at the end (of 64)",
+                "q_std at 75%",
+                "q_std at the end",
+                "end / 75%",
+                "held-out preference loss, lowest",
+                "at the end",
+            ],
             tablefmt="github",
         ),
         "",
