@@ -48,9 +48,11 @@ fixed set of pairs drawn from them scores the critic every ``heldout_every`` upd
 Bradley-Terry loss (ln 2 for a critic that knows nothing). Trained to the end, the critic's loss
 on held-out pairs and on its own pairs alike is lowest a few hundred updates after the warm-up
 and then rises several-fold while its ranking of union segments does not improve (its logits
-grow overconfident; docs/agents/nope.md). So each seed's critic stops after ``critic_patience``
-scorings without a new lowest held-out loss and is set back to the critic of that loss (Q and its
-target); V and the weighted flow train on. ``critic_patience = None`` trains Q to the end.
+grow overconfident; docs/agents/nope.md). With ``critic_patience`` set, each seed's critic stops
+after that many scorings without a new lowest held-out loss and is set back to the critic of
+that loss (Q and its target), while V and the weighted flow train on. By default (None) Q
+trains to the end: stopped early, the critic ranked unseen pairs better, and its weights gave a
+costlier policy on Point-Circle2.
 
 Acting: the ODE da/dt = v_theta(a, s, t) is integrated from t = 0 to 1 with ``ode_steps`` Euler
 steps from a_0 ~ N(0, I), the source the flow was trained from (starting at a_0 = 0, a point the
@@ -143,8 +145,7 @@ class NOPEConfig:
     flow_hidden: tuple[int, ...] = (256, 256)
     q_hidden: tuple[int, ...] = (256, 256)
     flow_learning_rate: float = 3e-4
-    # Q's and V's; at 3e-4 (IPL's) the critic's held-out loss on Point-Goal1 never falls below ln 2
-    q_learning_rate: float = 1e-4
+    q_learning_rate: float = 3e-4  # Q's and V's
     flow_batch_size: int = 64  # segments of H steps per flow update (the softmax runs over them)
     preference_batch_size: int = 16  # (union, non-preferred) segment pairs per Q update
     ode_steps: int = 10  # Euler steps of act()
@@ -157,9 +158,10 @@ class NOPEConfig:
     heldout_fraction: float = 0.1
     heldout_pairs: int = 256
     heldout_every: int = 250  # updates between scorings of the critic on the held-out pairs
-    # The critic stops training after this many scorings without a new lowest held-out loss and
-    # is set back to the critic of that lowest loss (None: Q trains to the end, as in Fig. 3).
-    critic_patience: int | None = 8
+    # Early stopping: the critic stops training after this many scorings without a new lowest
+    # held-out loss and is set back to the critic of that loss. None (the default): Q trains to
+    # the end, as in Fig. 3; stopped early, its weights made the policy costlier (nope.md).
+    critic_patience: int | None = None
 
 
 class VectorField(nn.Module):
