@@ -425,7 +425,6 @@ class NOPE(Trainer):
         "_critic_best_loss",
         "_critic_best_update",
         "_critic_misses",
-        "_critic_training",
         "_generators",
         "_flow_optimizer",
         "_q_optimizer",
@@ -465,12 +464,11 @@ class NOPE(Trainer):
         if all(held is not None for held in heldout):
             self._heldout_pairs = sample_seed_pairs(heldout, scoring_rngs, cfg.heldout_pairs, cfg.horizon, self.device)
         # Early stopping of the critic, per seed: its lowest held-out loss so far, that critic's
-        # parameters (Q and its target), scorings since, and whether it still trains.
+        # parameters (Q and its target) and the scorings since (``_critic_training`` follows).
         self._critic_best = [p.detach().clone() for p in self._critic_parameters()]
         self._critic_best_loss = [math.inf] * len(seeds)
         self._critic_best_update = [0] * len(seeds)
         self._critic_misses = [0] * len(seeds)
-        self._critic_training = [True] * len(seeds)
         self._flow_optimizer = torch.optim.Adam(self.field.parameters(), lr=cfg.flow_learning_rate)
         self._q_optimizer = torch.optim.Adam(self.q.parameters(), lr=cfg.q_learning_rate)
         self._value_optimizer = torch.optim.Adam(self.value.parameters(), lr=cfg.q_learning_rate)
@@ -528,6 +526,13 @@ class NOPE(Trainer):
     def _critic_parameters(self) -> list[torch.Tensor]:
         return [*self.q.parameters(), *self.q_target.parameters()]
 
+    @property
+    def _critic_training(self) -> list[bool]:
+        """Per seed: does its critic still train (fewer than ``critic_patience`` scorings since
+        its lowest held-out loss)?"""
+        patience = self.config.critic_patience
+        return [patience is None or misses < patience for misses in self._critic_misses]
+
     @torch.no_grad()
     def _critic_scores(self, pairs) -> dict[str, torch.Tensor]:
         """:meth:`_q_loss`'s statistics on fixed pairs, with a' drawn from generators made afresh
@@ -550,19 +555,17 @@ class NOPE(Trainer):
         is kept (Q and its target), and ``critic_patience`` scorings without one stop that seed's
         critic and set it back to the kept one."""
         losses = self._critic_scores(self._heldout_pairs)["preference_loss"]
+        training = self._critic_training
         for k, loss in enumerate(losses.tolist()):
-            if not self._critic_training[k]:
+            if not training[k]:
                 continue
             if loss < self._critic_best_loss[k]:
                 self._critic_best_loss[k], self._critic_best_update[k], self._critic_misses[k] = loss, step, 0
                 for param, best in zip(self._critic_parameters(), self._critic_best):
                     best[k] = param[k]
-                continue
-            self._critic_misses[k] += 1
-            if self._critic_misses[k] >= self.config.critic_patience:
-                self._critic_training[k] = False
-                for param, best in zip(self._critic_parameters(), self._critic_best):
-                    param[k] = best[k]
+            else:
+                self._critic_misses[k] += 1
+        self._hold_stopped_critics()  # a critic that has just stopped is set back to its best
 
     def _weights(self, segments: SegmentBatch, step: int) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Uniform during the warm-up (Fig. 3, line 9) and for flow BC; after it, the softmax of

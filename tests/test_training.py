@@ -64,7 +64,7 @@ def test_an_agent_without_its_update_cannot_be_built_and_says_which_hook_it_lack
         name = "no-update"
 
         def prepare(self, data, updates):
-            pass
+            """Sets nothing up: the class exists to lack ``update``."""
 
     with pytest.raises(TypeError, match="NoUpdate with abstract method update"):
         NoUpdate()
