@@ -56,6 +56,15 @@ def points(record: dict) -> dict[int, tuple[float, float]]:
             for row in rows}  # fmt: skip
 
 
+def plateau(record: dict, budget: int) -> list[tuple[float, float]]:
+    """Each seed's (cost, return) over every episode evaluated from budget / 2 to budget: the
+    curve's level there, from several points' episodes instead of one point's."""
+    rows = [row for row in [*record["curve"], *([record["end"]] if record["end"] else [])]
+            if budget // 2 <= row["update"] <= budget]  # fmt: skip
+    seeds = zip(*(row["seeds"] for row in rows))
+    return [tuple(float(np.mean([x for s in seed for x in s[key]])) for key in ("costs", "returns")) for seed in seeds]
+
+
 def summary_table() -> str:
     """A markdown row per cell and budget B: cost and return at B, the mean cost of the 50% and
     75% points, and the fall from it to B (under 30%: levelled, by the board's done-when)."""
@@ -70,6 +79,12 @@ def summary_table() -> str:
             before = (at[half][0] + at[three][0]) / 2
             lines.append(f"| {path.stem} | {budget} | {at[budget][0]:.1f} | {at[budget][1]:.1f} | {before:.1f} |"
                          f" {1 - at[budget][0] / before:+.0%} |")  # fmt: skip
+        for budget in sorted({20_000, record["updates"]} & set(at)):
+            level = plateau(record, budget)
+            costs = " / ".join(f"{c:.1f}" for c, _ in level)
+            mean_cost, mean_return = (float(np.mean(x)) for x in zip(*level))
+            span = f"{budget // 2}-{budget}"
+            lines.append(f"| {path.stem} | {span} | {mean_cost:.1f} ({costs}) | {mean_return:.1f} | | |")
         if record["end"]:
             ends = record["end"]["seeds"]
             logs = [[e.get("heldout_preference_loss") for e in s["train_log"]] for s in ends]
