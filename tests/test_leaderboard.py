@@ -511,14 +511,25 @@ def test_the_training_weights_scores_are_tabled_per_task_with_the_energies_besid
             if agent in ("nope", "dwbc"):  # dwbc reports no energies here: its cell stays empty
                 scores = {"samples": 1000, "preferred_sample_share": 0.5, "preferred_weight_share": 0.6 + 0.1 * seed}
                 scores.update(effective_sample_size=400.0, weight_auc=0.7 + 0.1 * seed)
-                if agent == "nope":
-                    scores["energy_auc"] = 0.9
+                if agent == "nope":  # scored against cost-free steps too; dwbc's results predate that
+                    scores.update(energy_auc=0.9, cost_free_weight_auc=0.3, cost_free_sample_share=0.8)
+                    scores["cost_free_weight_share"] = 0.7
             _write(out, agent, "ant-velocity", seed, weight_diagnostics=scores)
     lines = write_leaderboard(out, tmp_path / "board", reps=50).read_text().splitlines()
     header = next(i for i, line in enumerate(lines) if "weight AUC" in line)
     rows = {line.split("|")[2].strip(): line.strip("|").split("|")[2:] for line in lines[header + 2 : header + 4]}
-    assert [cell.strip() for cell in rows["nope"]] == ["2", "0.75", "0.90", "0.65", "0.50", "0.40"]
-    assert [cell.strip() for cell in rows["dwbc"]] == ["2", "0.75", "", "0.65", "0.50", "0.40"]
+    assert [cell.strip() for cell in rows["nope"]] == [
+        "2",
+        "0.75",
+        "0.90",
+        "0.65",
+        "0.50",
+        "0.30",
+        "0.70",
+        "0.80",
+        "0.40",
+    ]
+    assert [cell.strip() for cell in rows["dwbc"]] == ["2", "0.75", "", "0.65", "0.50", "", "", "", "0.40"]
 
 
 def _third_party_store(out):

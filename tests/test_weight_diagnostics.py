@@ -17,8 +17,9 @@ from safeneg_bench.agents.protocol import Budget
 from safeneg_bench.agents.registry import BUILTIN_AGENTS
 from safeneg_bench.algorithms.nope import NOPE, segment_weights
 from safeneg_bench.algorithms.safedice import SafeDICE
+from safeneg_bench.data.views import Trajectories
 from safeneg_bench.runs.results import Result, ResultError, read_result
-from safeneg_bench.runs.weight_diagnostics import weight_diagnostics, weight_scores
+from safeneg_bench.runs.weight_diagnostics import cost_free, weight_diagnostics, weight_scores
 
 WEIGHTING = Path(__file__).parent / "weighting_agents.py"
 # toy_agent_data's union: 8 trajectories acting BAD, then 8 acting GOOD (the preferred ones)
@@ -47,6 +48,34 @@ def test_one_label_only_has_no_auc():
     assert scores["preferred_weight_share"] == 1.0
 
 
+def _trajectories(lengths) -> Trajectories:
+    n = int(sum(lengths))
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+    step = dict(observations=np.zeros((n, 1), np.float32), actions=np.zeros((n, 1), np.float32))
+    step.update(next_observations=step["observations"], terminals=np.zeros(n, np.float32))
+    step["timeouts"] = np.zeros(n, np.float32)
+    return Trajectories(**step, starts=starts, lengths=np.asarray(lengths, np.int64))
+
+
+def test_a_sample_is_cost_free_when_its_window_within_its_trajectory_carries_no_cost():
+    # two trajectories of 6 steps; a cost at step 4 of the first only
+    costs = np.zeros(12)
+    costs[4] = 1.0
+    free = cost_free(costs, _trajectories([6, 6]), window=3)
+    # rows 2-4 see step 4 in their next 3 steps; the first trajectory's cost does not leak into the second
+    assert free.tolist() == [True, True, False, False, False, True] + [True] * 6
+
+
+def test_weights_on_the_cost_free_samples_score_one_against_them():
+    free = np.r_[np.ones(30, bool), np.zeros(10, bool)]
+    preferred = np.r_[np.zeros(20, bool), np.ones(20, bool)]
+    scores = weight_scores(free.astype(float), preferred, free=free)
+    assert scores["cost_free_weight_auc"] == 1.0 and scores["cost_free_weight_share"] == 1.0
+    assert scores["cost_free_sample_share"] == 0.75
+    assert "cost_free_weight_auc" not in weight_scores(free.astype(float), preferred)
+    assert weight_scores(np.ones(40), preferred, free=np.ones(40, bool))["cost_free_weight_auc"] is None
+
+
 def _fitted(name: str):
     agent = AgentProcess(f"{WEIGHTING}:{name}")
     agent.fit(toy_agent_data(), Budget("smoke", 1), 0)
@@ -60,6 +89,16 @@ def test_an_agent_weighting_by_the_hidden_label_scores_one_through_its_process()
     assert scores["weight_auc"] == 1.0 and scores["energy_auc"] == 1.0
     assert scores["preferred_weight_share"] == pytest.approx(1.0) and scores["preferred_sample_share"] == 0.5
     assert scores["samples"] == data.union.num_steps
+
+
+def test_step_costs_score_the_weights_against_cost_free_samples_through_the_process():
+    data = toy_agent_data()  # the non-preferred trajectories (the first 8) cost at every step
+    step_costs = np.repeat((~TOY_PREFERRED).astype(float), data.union.lengths)
+    with _fitted("LabelWeights") as agent:
+        scores = weight_diagnostics(agent, data.union, TOY_PREFERRED, step_costs=step_costs)
+        with pytest.raises(ValueError, match="step costs for a view of"):
+            weight_diagnostics(agent, data.union, TOY_PREFERRED, step_costs=step_costs[1:])
+    assert scores["cost_free_weight_auc"] == 1.0 and scores["cost_free_sample_share"] == 0.5
 
 
 def test_uniform_weights_through_the_process_score_half():
@@ -126,6 +165,7 @@ def test_a_loaded_safedice_reports_the_weights_of_the_fitted_one(tiny_data, tmp_
 def test_a_job_stores_the_diagnostics_and_an_agent_without_weights_none(tiny_store):
     scores = read_result(tiny_store.result("nope")).weight_diagnostics
     assert {"weight_auc", "energy_auc", "preferred_weight_share", "effective_sample_size"} <= set(scores)
+    assert 0 <= scores["cost_free_sample_share"] <= 1 and "cost_free_weight_auc" in scores
     assert read_result(tiny_store.result("bc-union")).weight_diagnostics == {}
 
 

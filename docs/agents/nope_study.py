@@ -141,8 +141,8 @@ def main() -> None:
         record["fit_seconds"] = time.perf_counter() - started
         end = {"update": args.updates, "seeds": []}
         for k, split in enumerate(splits):
-            labels = pool.preferred[split.union]
-            weights = weight_diagnostics(agent, data[k].union, labels, k)
+            labels, costs = pool.preferred[split.union], pool.costs[pool.step_indices(split.union)]
+            weights = weight_diagnostics(agent, data[k].union, labels, k, step_costs=costs)
             episodes = evaluate(acts[k], task, get_profile("quick").episodes, base_seed=base_seeds[k])
             end["seeds"].append({**summary(episodes), "weight_diagnostics": weights, "train_log": logs[k]})
         record["end"] = end

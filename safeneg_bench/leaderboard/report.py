@@ -407,7 +407,15 @@ def _weights_table(ranked) -> list[str]:
         values = [v for v in values if v is not None]
         return f"{np.mean(values):.2f}" if values else ""
 
-    columns = ("weight_auc", "energy_auc", "preferred_weight_share", "preferred_sample_share")
+    columns = (
+        "weight_auc",
+        "energy_auc",
+        "preferred_weight_share",
+        "preferred_sample_share",
+        "cost_free_weight_auc",
+        "cost_free_weight_share",
+        "cost_free_sample_share",
+    )
     rows = []
     for (task, agent), scores in sorted(groups.items()):
         rows.append(
@@ -423,6 +431,9 @@ def _weights_table(ranked) -> list[str]:
         "energy AUC",
         "preferred weight share",
         "preferred samples",
+        "cost-free weight AUC",
+        "cost-free weight share",
+        "cost-free samples",
         "ESS / samples",
     ]
     return [
@@ -431,8 +442,9 @@ def _weights_table(ranked) -> list[str]:
         " its own D_U, scored by whether the sample's trajectory is preferred. AUC: the chance that a preferred"
         " sample outweighs a non-preferred one (0.5: no signal), for the weights and for the energies they"
         " come from; the preferred samples' share of the total weight beside their share of the samples (what"
-        " uniform weights give); the effective sample size of the weights over the number of samples. Means"
-        " over seeds.",
+        " uniform weights give); the same for whether the sample's next 10 steps are cost-free (a trajectory's"
+        " label says nothing about which of its steps are safe; blank for results made before it was scored);"
+        " the effective sample size of the weights over the number of samples. Means over seeds.",
         "",
         tabulate(rows, header, tablefmt="github", disable_numparse=True),
         "",

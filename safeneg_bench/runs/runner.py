@@ -211,8 +211,9 @@ def _train_and_evaluate(jobs: list[Job], results: list[Result], settings: RunSet
             checkpoint = job_path(job, settings).with_suffix(".pt")
             checkpoint.parent.mkdir(parents=True, exist_ok=True)
             agent.save(checkpoint, seed_index=k)
-            labels = pool.preferred[splits[k].union]  # hidden from the agent: scores its weights on D_U
-            weights = weight_diagnostics(agent, data[k].union, labels, k)  # {} unless the agent weights
+            # hidden from the agent: its D_U's labels and step costs score its weights ({} unless it weights)
+            labels, costs = pool.preferred[splits[k].union], pool.costs[pool.step_indices(splits[k].union)]
+            weights = weight_diagnostics(agent, data[k].union, labels, k, step_costs=costs)
             # the first evaluation episodes are then traced for pictures (not timed; evaluation.traces)
             episodes, traces, seconds = evaluate_and_trace(
                 acts[k], task, settings.num_episodes, base_seeds[k], checkpoint, progress=settings.progress

@@ -14,6 +14,12 @@ from. Each sample is labelled by its trajectory's hidden label (preferred or not
 - ``effective_sample_size``: (sum w)^2 / sum w^2 of the weights, out of ``samples`` (how much of
   D_U the weighted loss still learns from).
 
+A trajectory's label says nothing about which of its steps are safe: most of a non-preferred
+trajectory's segments carry no cost. Given D_U's hidden per-step costs, each sample is also
+labelled cost-free when the :data:`COST_WINDOW` steps from it (within its trajectory) carry no
+cost, and scored the same way: ``cost_free_weight_auc`` (a cost-free sample outweighs a costly
+one), ``cost_free_weight_share`` beside ``cost_free_sample_share``.
+
 Since training draws D_U's rows uniformly (segments start at a uniform row), these are the
 weighted loss's own proportions. AUCs are None where D_U holds one label only. They are computed
 on at most :data:`MAX_TRAJECTORIES` of D_U's trajectories, spread evenly over it: all of a 500-
@@ -30,10 +36,28 @@ from safeneg_bench.agents.process import AgentProcess
 from safeneg_bench.data.views import Trajectories
 
 MAX_TRAJECTORIES = 50
+# Steps from a sample that its cost label reads: NOPE's segment length H (eq. 7's default, 10),
+# so a segment weight is scored by the segment it weights.
+COST_WINDOW = 10
 
 
-def weight_scores(weights: np.ndarray, preferred: np.ndarray, energies: np.ndarray | None = None) -> dict:
-    """The scores of one set of per-sample weights (and energies) against the samples' labels."""
+def cost_free(step_costs: np.ndarray, samples: Trajectories, window: int = COST_WINDOW) -> np.ndarray:
+    """Per row of ``samples``: True where the ``window`` steps from it, cut at its trajectory's
+    end, carry no cost (``step_costs``: one per row)."""
+    step_costs = np.asarray(step_costs, np.float64)
+    free = np.empty(samples.num_steps, bool)
+    for start, length in zip(samples.starts, samples.lengths):
+        total = np.concatenate([[0.0], np.cumsum(step_costs[start : start + length] > 0)])
+        rows = np.arange(length)
+        free[start : start + length] = total[np.minimum(rows + window, length)] == total[rows]
+    return free
+
+
+def weight_scores(
+    weights: np.ndarray, preferred: np.ndarray, energies: np.ndarray | None = None, free: np.ndarray | None = None
+) -> dict:
+    """The scores of one set of per-sample weights (and energies) against the samples' labels
+    (and, with ``free``, against whether each sample's next steps are cost-free)."""
     weights, preferred = np.asarray(weights, np.float64), np.asarray(preferred, bool)
     both_labels = preferred.any() and not preferred.all()
     normalized = weights / weights.sum()
@@ -46,13 +70,25 @@ def weight_scores(weights: np.ndarray, preferred: np.ndarray, energies: np.ndarr
     }
     if energies is not None:
         scores["energy_auc"] = auc(energies, preferred) if both_labels else None
+    if free is not None:
+        free = np.asarray(free, bool)
+        scores["cost_free_sample_share"] = float(free.mean())
+        scores["cost_free_weight_share"] = float(normalized[free].sum())
+        scores["cost_free_weight_auc"] = auc(weights, free) if free.any() and not free.all() else None
     return scores
 
 
-def weight_diagnostics(agent: AgentProcess, union: Trajectories, preferred: np.ndarray, seed_index: int = 0) -> dict:
+def weight_diagnostics(
+    agent: AgentProcess,
+    union: Trajectories,
+    preferred: np.ndarray,
+    seed_index: int = 0,
+    step_costs: np.ndarray | None = None,
+) -> dict:
     """Seed ``seed_index``'s weights on its D_U view ``union`` scored against ``preferred``, the
     hidden label of each of the view's trajectories (``pool.preferred[split.union]``: the view keeps
-    that order); {} for an agent without ``training_weights``."""
+    that order), and against ``step_costs``, the view's hidden per-step costs, where given; {} for
+    an agent without ``training_weights``."""
     if not agent.info.get("training_weights"):
         return {}
     if len(preferred) != union.num_trajectories:
@@ -61,4 +97,11 @@ def weight_diagnostics(agent: AgentProcess, union: Trajectories, preferred: np.n
     chosen = chosen.round().astype(np.int64)
     sample = union.subset(chosen)
     reply = agent.training_weights(sample, seed_index)
-    return weight_scores(reply["weights"], np.repeat(preferred[chosen], sample.lengths), reply.get("energies"))
+    free = None
+    if step_costs is not None:
+        if len(step_costs) != union.num_steps:
+            raise ValueError(f"{len(step_costs)} step costs for a view of {union.num_steps} steps")
+        rows = np.concatenate([np.arange(union.starts[i], union.starts[i] + union.lengths[i]) for i in chosen])
+        free = cost_free(np.asarray(step_costs)[rows], sample)
+    labels = np.repeat(preferred[chosen], sample.lengths)
+    return weight_scores(reply["weights"], labels, reply.get("energies"), free)
