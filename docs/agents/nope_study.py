@@ -89,10 +89,17 @@ def summary_table() -> str:
             ends = record["end"]["seeds"]
             logs = [[e.get("heldout_preference_loss") for e in s["train_log"]] for s in ends]
             held = " / ".join(f"{min(v):.2f}-{v[-1]:.2f}" for v in logs if v and None not in v)
-            aucs = " / ".join(f"{s['weight_diagnostics'].get('weight_auc') or 0:.2f}" for s in ends)
+            aucs = {key: " / ".join(_number(s["weight_diagnostics"].get(key)) for s in ends)
+                    for key in ("weight_auc", "cost_free_weight_auc")}  # fmt: skip
             costs = " / ".join(f"{s['cost']:.1f}" for s in ends)
-            lines.append(f"| {path.stem} | end seeds | {costs} | held-out lowest-end {held} | weight AUC {aucs} | |")
+            free = aucs["cost_free_weight_auc"]
+            lines.append(f"| {path.stem} | end seeds | {costs} | held-out lowest-end {held or '-'} |"
+                         f" weight AUC {aucs['weight_auc']} | cost-free AUC {free} |")  # fmt: skip
     return "\n".join(lines)
+
+
+def _number(value) -> str:
+    return "-" if value is None else f"{value:.2f}"
 
 
 def main() -> None:
