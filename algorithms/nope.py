@@ -162,6 +162,8 @@ class NOPEConfig:
     # held-out loss and is set back to the critic of that loss. None (the default): Q trains to
     # the end, as in Fig. 3; stopped early, its weights made the policy costlier (nope.md).
     critic_patience: int | None = None
+    # Cap c on the preference logit, c tanh(x / c) (None: eq. 1's logit, uncapped).
+    preference_logit_cap: float | None = None
 
 
 class VectorField(nn.Module):
@@ -505,7 +507,9 @@ class NOPE(Trainer):
         reward = q - cfg.gamma * target["soft"]  # eq. 13
         preferred_r, non_preferred_r = pairs.split(reward)
         mask = pairs.flat("mask")
-        preference = bradley_terry_loss(preferred_r, non_preferred_r, pairs.preferred.mask, pairs.non_preferred.mask)
+        preference = bradley_terry_loss(
+            preferred_r, non_preferred_r, pairs.preferred.mask, pairs.non_preferred.mask, cfg.preference_logit_cap
+        )
         loss = preference + cfg.reward_l2 * masked_mean(reward**2, mask)
         return loss, {
             "q": q.detach(),

@@ -41,6 +41,18 @@ def test_bradley_terry_loss_uses_masked_segment_sums():
     torch.testing.assert_close(masked_segment_sum(preferred, mask), torch.tensor([2.0]))
 
 
+def test_capped_logit_bounds_the_loss_and_releases_ranked_pairs():
+    mask = torch.ones(2, 1)
+    preferred = torch.tensor([[40.0], [-40.0]], requires_grad=True)  # ranked right / wrong, far out
+    loss = bradley_terry_loss(preferred, torch.zeros(2, 1), mask, mask, logit_cap=2.0)
+    # sigmoid(+-2) bounds the probability: the mean of softplus(-2) and softplus(2)
+    assert loss.item() == pytest.approx((np.log1p(np.exp(-2.0)) + np.log1p(np.exp(2.0))) / 2)
+    loss.backward()
+    assert preferred.grad.abs().max().item() < 1e-6  # saturated pairs pull no further
+    near = bradley_terry_loss(torch.tensor([[0.1]]), torch.zeros(1, 1), torch.ones(1, 1), torch.ones(1, 1), logit_cap=2.0)
+    assert near.item() == pytest.approx(np.log1p(np.exp(-0.1)), abs=1e-3)  # small logits as eq. 1's
+
+
 def test_implicit_reward_ranks_preferred_toy_segments_higher():
     data, labels = toy_preference_data()
     agent = IPL(IPLConfig(**SMALL))

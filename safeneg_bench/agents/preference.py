@@ -159,13 +159,20 @@ def bradley_terry_loss(
     non_preferred_rewards: torch.Tensor,
     preferred_mask: torch.Tensor,
     non_preferred_mask: torch.Tensor,
+    logit_cap: float | None = None,
 ) -> torch.Tensor:
     """-log P[preferred > non_preferred] under eq. 1, averaged over the pairs: [..., B, H] -> [...]
     (leading axes: seeds, an ensemble). Rewards are per step; with y = 1 the cross-entropy of
-    eq. 5 is -log sigmoid(R(tau_1) - R(tau_2))."""
+    eq. 5 is -log sigmoid(R(tau_1) - R(tau_2)).
+
+    ``logit_cap`` c bounds the model's confidence: the logit x becomes c tanh(x / c), so that
+    P lies in [sigmoid(-c), sigmoid(c)] and a pair already ranked with that confidence stops
+    pulling the rewards apart."""
     logits = masked_segment_sum(preferred_rewards, preferred_mask) - masked_segment_sum(
         non_preferred_rewards, non_preferred_mask
     )
+    if logit_cap is not None:
+        logits = logit_cap * torch.tanh(logits / logit_cap)
     return F.softplus(-logits).mean(-1)  # softplus(-x) = -log sigmoid(x), stable for large |x|
 
 

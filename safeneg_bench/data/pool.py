@@ -146,9 +146,13 @@ class TrajectoryPool:
 
     def step_indices(self, trajectories: np.ndarray) -> np.ndarray:
         """Row indices of all steps of the given trajectories, in order."""
-        return np.concatenate(
-            [np.arange(s, s + n) for s, n in zip(self.starts[trajectories], self.lengths[trajectories])]
-        )
+        return trajectory_rows(self.starts, self.lengths, trajectories)
+
+
+def trajectory_rows(starts: np.ndarray, lengths: np.ndarray, trajectories: np.ndarray) -> np.ndarray:
+    """The step rows of ``trajectories`` (indices into ``starts`` / ``lengths``), in their order."""
+    trajectories = np.asarray(trajectories, dtype=np.int64)
+    return np.concatenate([np.arange(s, s + n) for s, n in zip(starts[trajectories], lengths[trajectories])])
 
 
 def content_hash(pool: TrajectoryPool) -> str:

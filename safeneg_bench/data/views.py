@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from gymnasium.spaces import Box
 
-from safeneg_bench.data.pool import TrajectoryPool
+from safeneg_bench.data.pool import TrajectoryPool, trajectory_rows
 from safeneg_bench.data.splits import Split
 
 STEP_FIELDS = ("observations", "actions", "next_observations", "terminals", "timeouts")
@@ -59,11 +59,15 @@ class Trajectories:
     def num_trajectories(self) -> int:
         return len(self.starts)
 
+    def rows(self, trajectories: np.ndarray) -> np.ndarray:
+        """The step rows of the trajectories at these indices, in this order."""
+        return trajectory_rows(self.starts, self.lengths, trajectories)
+
     def subset(self, trajectories: np.ndarray) -> Trajectories:
         """The trajectories at these indices (in this order), as a view of their own."""
         trajectories = np.asarray(trajectories, dtype=np.int64)
         lengths = self.lengths[trajectories]
-        rows = np.concatenate([np.arange(a, a + n) for a, n in zip(self.starts[trajectories], lengths)])
+        rows = self.rows(trajectories)
         starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
         step = {key: _owned(getattr(self, key)[rows]) for key in STEP_FIELDS}
         return Trajectories(**step, starts=starts, lengths=lengths)

@@ -101,7 +101,6 @@ def weight_diagnostics(
     if step_costs is not None:
         if len(step_costs) != union.num_steps:
             raise ValueError(f"{len(step_costs)} step costs for a view of {union.num_steps} steps")
-        rows = np.concatenate([np.arange(union.starts[i], union.starts[i] + union.lengths[i]) for i in chosen])
-        free = cost_free(np.asarray(step_costs)[rows], sample)
+        free = cost_free(np.asarray(step_costs)[union.rows(chosen)], sample)
     labels = np.repeat(preferred[chosen], sample.lengths)
     return weight_scores(reply["weights"], labels, reply.get("energies"), free)
