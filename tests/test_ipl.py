@@ -49,7 +49,8 @@ def test_capped_logit_bounds_the_loss_and_releases_ranked_pairs():
     assert loss.item() == pytest.approx((np.log1p(np.exp(-2.0)) + np.log1p(np.exp(2.0))) / 2)
     loss.backward()
     assert preferred.grad.abs().max().item() < 1e-6  # saturated pairs pull no further
-    near = bradley_terry_loss(torch.tensor([[0.1]]), torch.zeros(1, 1), torch.ones(1, 1), torch.ones(1, 1), logit_cap=2.0)
+    one = torch.ones(1, 1)
+    near = bradley_terry_loss(0.1 * one, 0 * one, one, one, logit_cap=2.0)
     assert near.item() == pytest.approx(np.log1p(np.exp(-0.1)), abs=1e-3)  # small logits as eq. 1's
 
 
