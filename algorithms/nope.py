@@ -52,7 +52,11 @@ grow overconfident; docs/agents/nope.md). With ``critic_patience`` set, each see
 after that many scorings without a new lowest held-out loss and is set back to the critic of
 that loss (Q and its target), while V and the weighted flow train on. By default (None) Q
 trains to the end: stopped early, the critic ranked unseen pairs better, and its weights gave a
-costlier policy on Point-Circle2.
+costlier policy on Point-Circle2. The rise comes from the Polyak copy: Q_hat is a constant of
+each Q step, so a step that raises Q over a region of states does not see that it also raises
+the subtracted Q_hat(s', a') there. With ``target_network = False`` Q itself is differentiated
+in its place (the full gradient of eqs. 5-6 in Q) and the loss on the critic's own pairs keeps
+falling; on Point-Circle2 its policy was costlier (docs/agents/nope.md).
 
 Acting: the ODE da/dt = v_theta(a, s, t) is integrated from t = 0 to 1 with ``ode_steps`` Euler
 steps from a_0 ~ N(0, I), the source the flow was trained from (starting at a_0 = 0, a point the
@@ -162,6 +166,9 @@ class NOPEConfig:
     # held-out loss and is set back to the critic of that loss. None (the default): Q trains to
     # the end, as in Fig. 3; stopped early, its weights made the policy costlier (nope.md).
     critic_patience: int | None = None
+    # True: Q_hat(s', a') is the Polyak copy, a constant of each Q step (Fig. 3). False: Q itself,
+    # differentiated, so a Q step follows the full gradient of the loss (eqs. 5, 6) in Q.
+    target_network: bool = True
     # Cap c on the preference logit, c tanh(x / c) (None: eq. 1's logit, uncapped).
     preference_logit_cap: float | None = None
 
@@ -487,11 +494,13 @@ class NOPE(Trainer):
             next_actions, log_pi = solve_flow(self.field, next_obs, a0, cfg.target_ode_steps, generators)
             outside = (next_actions.abs() > 1).any(-1).float()
             next_actions = next_actions.clamp(-1.0, 1.0)
-            soft = self.q_target(next_obs, next_actions) - cfg.alpha * log_pi  # eq. 12
+        with torch.set_grad_enabled(not cfg.target_network and torch.is_grad_enabled()):
+            next_q = self.q_target(next_obs, next_actions) if cfg.target_network else self.q(next_obs, next_actions)
+            soft = next_q - cfg.alpha * log_pi  # eq. 12
             clipped = torch.zeros_like(soft)
             if cfg.target_clipping:
                 bound = soft_target_bound(cfg.reward_l2, cfg.gamma)
-                clipped = (soft.abs() > bound).float()
+                clipped = (soft.abs() > bound).float().detach()
                 soft = soft.clamp(-bound, bound)
             soft = (1 - terminals) * soft  # absorbing terminal: value 0
         return {"soft": soft, "a_prime_outside": outside, "target_clipped": clipped, "log_pi": log_pi}

@@ -330,6 +330,22 @@ def test_soft_target_clamps_a_prime_and_clips_to_the_bound():
     assert out["soft"].abs().max().item() <= bound + 1e-3 and out["target_clipped"].mean().item() > 0
 
 
+def test_full_gradient_critic_differentiates_its_next_state_values():
+    data, _ = toy_preference_data()
+    next_obs = torch.tensor(data.union.next_observations[None, :64])
+    grads = {}
+    for target_network in (True, False):
+        agent = NOPE(NOPEConfig(**SMALL, target_network=target_network))
+        agent.start([data], [0], updates=100)
+        out = agent._soft_target(next_obs, torch.zeros(1, 64), [torch.Generator().manual_seed(0)])
+        assert out["soft"].requires_grad is not target_network
+        if not target_network:
+            out["soft"].sum().backward()
+            grads = [p.grad for p in agent.q.parameters()]
+    # Q itself stands in for the Polyak copy, so a Q step sees what it does to r at s' too.
+    assert all(g is not None for g in grads) and any(g.abs().sum() > 0 for g in grads)
+
+
 @pytest.mark.slow
 def test_critic_stays_bounded_on_a_real_pool(tiny_data):
     # Real Point-Circle2 trajectories; the implied reward stays of order 1 and Q near the scale
@@ -339,6 +355,16 @@ def test_critic_stays_bounded_on_a_real_pool(tiny_data):
     assert max(abs(entry["implied_reward_mean"]) for entry in log) < 1.0
     assert max(entry["implied_reward_std"] for entry in log) < 2.0
     assert min(entry["ess"] for entry in log) > 16
+
+
+@pytest.mark.slow
+def test_full_gradient_critic_keeps_fitting_its_preferences_on_a_real_pool(tiny_data):
+    # With the Polyak copy as a constant the critic's loss on its own pairs turns upward after a
+    # few hundred updates (docs/agents/nope.md); following the full gradient, it keeps falling.
+    _, log = _fit(NOPE, tiny_data, 2000, target_network=False, heldout_fraction=0.0)
+    trained = [entry["preference_loss"] for entry in log if entry["update"] > 20]
+    assert trained[-1] < math.log(2) and trained[-1] <= min(trained[: len(trained) // 2]) + 0.02
+    assert max(entry["q_std"] for entry in log) < 5.0
 
 
 def test_act_is_a_pure_function_of_each_observation_row():
