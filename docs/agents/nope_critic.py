@@ -34,7 +34,10 @@ SEEDS = (0, 1, 2)
 
 
 def summary_table() -> str:
-    lines = ["| task | variant | seed | held-out / own loss at 250, 1k, 2k, end | Q std at the end |", "|---|---|---|---|---|"]
+    lines = [
+        "| task | variant | seed | held-out / own loss at 250, 1k, 2k, end | Q std at the end |",
+        "|---|---|---|---|---|",
+    ]
     for path in sorted(OUT.glob("critic-*.json")):
         record = json.loads(path.read_text())
         for seed, log in zip(record["seeds"], record["logs"]):
