@@ -69,7 +69,7 @@ def summary_table() -> str:
     """A markdown row per cell and budget B: cost and return at B, the mean cost of the 50% and
     75% points, and the fall from it to B (under 30%: levelled, by the board's done-when)."""
     lines = ["| cell | B | cost at B | return at B | cost at 50/75% | fall |", "|---|---|---|---|---|---|"]
-    for path in sorted(OUT.glob("*.json")):
+    for path in sorted(set(OUT.glob("*.json")) - set(OUT.glob("critic-*.json"))):  # critic-*: nope_critic.py
         record = json.loads(path.read_text())
         at = points(record)
         for budget in sorted(at):
