@@ -12,7 +12,6 @@ points of training.
 
 from __future__ import annotations
 
-import argparse
 import json
 import subprocess
 import sys
@@ -20,6 +19,7 @@ import time
 from pathlib import Path
 
 import torch
+from nope_study import study_parser  # the script beside this one
 
 from safeneg_bench.agents.configs import parse_overrides
 from safeneg_bench.agents.registry import resolve_agent
@@ -51,12 +51,7 @@ def main() -> None:
     if sys.argv[1:] == ["summary"]:
         print(summary_table())
         return
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("task")
-    parser.add_argument("name", help="the record's name (its file: critic-TASK-NAME.json)")
-    parser.add_argument("updates", type=int)
-    parser.add_argument("--set", dest="pairs", action="append", default=[], metavar="KEY=VALUE")
-    args = parser.parse_args()
+    args = study_parser(__doc__, "critic-TASK-NAME.json").parse_args()
     torch.set_num_threads(1)  # two of these share a machine's two cores
 
     task = get_task(args.task)

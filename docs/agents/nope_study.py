@@ -102,16 +102,22 @@ def _number(value) -> str:
     return "-" if value is None else f"{value:.2f}"
 
 
+def study_parser(doc: str, file_name: str) -> argparse.ArgumentParser:
+    """The arguments every study takes: the task, the record's name, the updates, overrides."""
+    parser = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    parser.add_argument("task")
+    parser.add_argument("name", help=f"the record's name (its file: {file_name})")
+    parser.add_argument("updates", type=int)
+    parser.add_argument("--set", dest="pairs", action="append", default=[], metavar="KEY=VALUE")
+    return parser
+
+
 def main() -> None:
     if sys.argv[1:] == ["summary"]:
         print(summary_table())
         return
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("task")
-    parser.add_argument("name", help="the cell's name (its file: TASK-NAME.json)")
-    parser.add_argument("updates", type=int)
+    parser = study_parser(__doc__, "TASK-NAME.json")
     parser.add_argument("--agent", default="nope")
-    parser.add_argument("--set", dest="pairs", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--every", type=int, default=2500)
     parser.add_argument("--curve-episodes", type=int, default=20)
