@@ -500,7 +500,7 @@ class NOPE(Trainer):
             clipped = torch.zeros_like(soft)
             if cfg.target_clipping:
                 bound = soft_target_bound(cfg.reward_l2, cfg.gamma)
-                clipped = (soft.abs() > bound).float().detach()
+                clipped = (soft.abs() > bound).float()
                 soft = soft.clamp(-bound, bound)
             soft = (1 - terminals) * soft  # absorbing terminal: value 0
         return {"soft": soft, "a_prime_outside": outside, "target_clipped": clipped, "log_pi": log_pi}
@@ -629,7 +629,8 @@ class NOPE(Trainer):
             if any(self._critic_training):
                 q_loss = per_seed(self._training_q_loss, pairs, self._generators, self._critic_training)
                 self._step(self._q_optimizer, q_loss)
-                polyak_update(self.q_target, self.q, cfg.tau)
+                if cfg.target_network:  # without it the copy is never read
+                    polyak_update(self.q_target, self.q, cfg.tau)
                 self._hold_stopped_critics()
             scoring = self._heldout_pairs is not None and cfg.critic_patience is not None and any(self._critic_training)
             if scoring and (step - self._warmup) % cfg.heldout_every == 0:

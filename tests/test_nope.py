@@ -333,7 +333,7 @@ def test_soft_target_clamps_a_prime_and_clips_to_the_bound():
 def test_full_gradient_critic_differentiates_its_next_state_values():
     data, _ = toy_preference_data()
     next_obs = torch.tensor(data.union.next_observations[None, :64])
-    grads = {}
+    grads = []
     for target_network in (True, False):
         agent = NOPE(NOPEConfig(**SMALL, target_network=target_network))
         agent.start([data], [0], updates=100)
